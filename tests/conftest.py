@@ -1,0 +1,26 @@
+"""Shared fixtures: paths to the real KITTI data in ../shared/data (beside the repository)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+KITTI_TRACKING = SHARED_DATA / "kitti_tracking"
+KITTI_OBJECT = SHARED_DATA / "kitti_object_samples"
+
+
+@pytest.fixture(scope="session")
+def kitti_tracking() -> Path:
+    if not KITTI_TRACKING.exists():
+        pytest.fail(f"real KITTI labels expected at {KITTI_TRACKING}")
+    return KITTI_TRACKING
+
+
+@pytest.fixture(scope="session")
+def kitti_object() -> Path:
+    if not KITTI_OBJECT.exists():
+        pytest.fail(f"real KITTI object frames expected at {KITTI_OBJECT}")
+    return KITTI_OBJECT
