@@ -88,39 +88,53 @@ def points_to_box_local(points: NDArray[np.floating], box: NDArray[np.floating])
     return box_pose(box).inverse().transform_from(points)
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True)
 def _points_in_boxes_kernel(
     pts: NDArray[np.float64], boxes: NDArray[np.float64], margin: float
 ) -> NDArray[np.int32]:
     n = pts.shape[0]
     m = boxes.shape[0]
-    out = np.full(n, -1, dtype=np.int32)
-    best = np.full(n, np.inf)
+    # per box: centre, half extents, cos, sin, and the BEV bounding square's half side
+    prm = np.empty((m, 9))
     for j in range(m):
-        cx, cy, cz = boxes[j, 0], boxes[j, 1], boxes[j, 2]
         hl = boxes[j, 3] * 0.5 + margin
         hw = boxes[j, 4] * 0.5 + margin
-        hh = boxes[j, 5] * 0.5 + margin
-        c = np.cos(boxes[j, 6])
-        s = np.sin(boxes[j, 6])
-        r = np.sqrt(hl * hl + hw * hw)
-        for i in range(n):
-            dx = pts[i, 0] - cx
-            dy = pts[i, 1] - cy
-            if dx > r or dx < -r or dy > r or dy < -r:
+        prm[j, 0] = boxes[j, 0]
+        prm[j, 1] = boxes[j, 1]
+        prm[j, 2] = boxes[j, 2]
+        prm[j, 3] = hl
+        prm[j, 4] = hw
+        prm[j, 5] = boxes[j, 5] * 0.5 + margin
+        prm[j, 6] = np.cos(boxes[j, 6])
+        prm[j, 7] = np.sin(boxes[j, 6])
+        prm[j, 8] = np.sqrt(hl * hl + hw * hw)
+    out = np.full(n, -1, dtype=np.int32)
+    for i in range(n):
+        px, py, pz = pts[i, 0], pts[i, 1], pts[i, 2]
+        best = np.inf
+        for j in range(m):
+            dx = px - prm[j, 0]
+            r = prm[j, 8]
+            if dx > r or dx < -r:
                 continue
-            dz = pts[i, 2] - cz
+            dy = py - prm[j, 1]
+            if dy > r or dy < -r:
+                continue
+            dz = pz - prm[j, 2]
+            hh = prm[j, 5]
             if dz > hh or dz < -hh:
                 continue
-            lx = dx * c + dy * s
+            hl = prm[j, 3]
+            lx = dx * prm[j, 6] + dy * prm[j, 7]
             if lx > hl or lx < -hl:
                 continue
-            ly = -dx * s + dy * c
+            hw = prm[j, 4]
+            ly = -dx * prm[j, 7] + dy * prm[j, 6]
             if ly > hw or ly < -hw:
                 continue
             depth = max(abs(lx) / hl, abs(ly) / hw, abs(dz) / hh)
-            if depth < best[i]:
-                best[i] = depth
+            if depth < best:
+                best = depth
                 out[i] = j
     return out
 
@@ -173,7 +187,9 @@ def points_in_boxes_reference(
     lx = d[..., 0] * c + d[..., 1] * s
     ly = -d[..., 0] * s + d[..., 1] * c
     half = b[:, 3:6] * 0.5 + margin
-    depth = np.maximum.reduce([np.abs(lx) / half[:, 0], np.abs(ly) / half[:, 1], np.abs(d[..., 2]) / half[:, 2]])
+    depth = np.maximum.reduce(
+        [np.abs(lx) / half[:, 0], np.abs(ly) / half[:, 1], np.abs(d[..., 2]) / half[:, 2]]
+    )
     depth = np.where(inside, depth, np.inf)
     idx = np.argmin(depth, axis=1).astype(np.int32)
     return np.where(inside.any(axis=1), idx, -1).astype(np.int32)
