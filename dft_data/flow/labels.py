@@ -1,0 +1,148 @@
+"""Scene-flow labels of one frame pair from tracklets: pure functions on arrays.
+
+For each point ``p`` of frame t-1 (lidar coordinates of t-1), ``p + flow`` is that surface point's
+position at frame t in frame t's lidar coordinates (ego motion included):
+
+- in the box of a track that has a box at t as well:
+  ``transformation``: ``p~ = lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1) @ p`` (the paper's label);
+  ``translation``: ``p~ = p + (c_t - c_tm1)`` (PointTrackNet's label); ``valid`` True;
+- in the box of a track without a box at t: ``valid`` False (the object left or the track ended);
+- in a box of an excluded class (``exclude_boxes_tm1``): ``valid`` False, ``track_id`` -1;
+- anywhere else (background): ``p~ = lidar_t_SE3_lidar_tm1 @ p``, ``valid`` True when the ego motion
+  is known, else flow 0 and ``valid`` False.
+
+A point inside several boxes belongs to the box it is deepest in, the rule of
+:func:`dft_data.geometry.points_in_boxes` (smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)`` with the
+margin-grown half extents, ties to the lower box index).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dft_data.geometry import SE3, as_boxes, box_poses, points_in_boxes
+
+Method = Literal["transformation", "translation"]
+METHODS: tuple[str, ...] = ("transformation", "translation")
+
+# Grows every half extent of the labelled boxes (m). Chosen by `benchmarks/bench_flow.py --margin`
+# on the synthetic world (docs/readme_flow.md): labels have ~1 cm precision and the scanner ~2 cm
+# range noise, so 5 cm keeps >= 99 % of the object points while taking few ground points.
+DEFAULT_BOX_MARGIN = 0.05
+
+
+@dataclass(frozen=True)
+class FlowLabels:
+    """Flow labels of the N points of frame t-1.
+
+    flow: (N, 3) float32, frame t lidar coordinates minus frame t-1 lidar coordinates (m);
+    valid: (N,) bool; track_id: (N,) int32, the track of the box holding the point, -1 background.
+    """
+
+    flow: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    track_id: NDArray[np.int32]
+
+    def __post_init__(self) -> None:
+        n = self.flow.shape[0]
+        if self.flow.shape != (n, 3) or self.valid.shape != (n,) or self.track_id.shape != (n,):
+            raise ValueError(
+                f"FlowLabels shapes disagree: flow {self.flow.shape}, valid {self.valid.shape}, "
+                f"track_id {self.track_id.shape}"
+            )
+
+
+def _as_ids(ids: NDArray[np.integer], n: int, what: str) -> NDArray[np.int64]:
+    a = np.asarray(ids, dtype=np.int64).reshape(-1)
+    if a.shape[0] != n:
+        raise ValueError(f"{what}: {a.shape[0]} track ids for {n} boxes")
+    if np.unique(a).shape[0] != n:
+        raise ValueError(f"{what}: duplicate track ids {a.tolist()}")
+    return a
+
+
+def box_motions(
+    boxes_tm1: NDArray[np.floating],
+    boxes_t: NDArray[np.floating],
+    method: Method = "transformation",
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-box point motion ``p~ = R @ p + t`` between matched boxes (M, 7) at t-1 and t.
+
+    Returns rotations (M, 3, 3) and translations (M, 3). ``transformation`` is the box motion
+    ``lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1)``; ``translation`` is the identity rotation
+    with the centre shift ``c_t - c_tm1``.
+    """
+    b0, b1 = as_boxes(boxes_tm1), as_boxes(boxes_t)
+    if method == "transformation":
+        pose0, pose1 = box_poses(b0), box_poses(b1)
+        # inv(pose0) = [R0^T, -R0^T c0]; motion = pose1 @ inv(pose0)
+        r = np.einsum("mij,mkj->mik", pose1[:, :3, :3], pose0[:, :3, :3])
+        t = pose1[:, :3, 3] - np.einsum("mij,mj->mi", r, pose0[:, :3, 3])
+        return r, t
+    if method == "translation":
+        return np.tile(np.eye(3), (b0.shape[0], 1, 1)), b1[:, :3] - b0[:, :3]
+    raise ValueError(f"unknown flow method {method!r}; expected one of {METHODS}")
+
+
+def compute_flow(
+    points_tm1: NDArray[np.floating],
+    boxes_tm1: NDArray[np.floating],
+    track_ids_tm1: NDArray[np.integer],
+    boxes_t: NDArray[np.floating],
+    track_ids_t: NDArray[np.integer],
+    lidar_t_SE3_lidar_tm1: SE3 | None,
+    method: Method = "transformation",
+    box_margin: float = DEFAULT_BOX_MARGIN,
+    exclude_boxes_tm1: NDArray[np.floating] | None = None,
+) -> FlowLabels:
+    """Scene-flow labels of frame t-1's points (see the module docstring for the rules).
+
+    points_tm1: (N, >=3) lidar t-1 (x, y, z read); boxes_tm1: (M, 7) lidar t-1 with track ids (M,);
+    boxes_t: (K, 7) lidar t with track ids (K,); lidar_t_SE3_lidar_tm1: the ego motion or None when
+    unknown; box_margin (m) grows every box half extent for the point membership test;
+    exclude_boxes_tm1: (L, 7) boxes of classes not labelled, their points get ``valid`` False.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown flow method {method!r}; expected one of {METHODS}")
+    p = np.asarray(points_tm1)[:, :3].astype(np.float64)
+    n = p.shape[0]
+    b0 = as_boxes(boxes_tm1) if len(boxes_tm1) else np.zeros((0, 7))
+    b1 = as_boxes(boxes_t) if len(boxes_t) else np.zeros((0, 7))
+    ids0 = _as_ids(track_ids_tm1, b0.shape[0], "boxes at t-1")
+    ids1 = _as_ids(track_ids_t, b1.shape[0], "boxes at t")
+    m = b0.shape[0]
+
+    # Motion table: rows 0..M-1 the boxes of t-1, row M the background (ego motion or identity).
+    rot = np.tile(np.eye(3), (m + 1, 1, 1))
+    trans = np.zeros((m + 1, 3))
+    box_valid = np.zeros(m + 1, dtype=bool)
+    row_of_id = {int(k): j for j, k in enumerate(ids1)}
+    matched = np.array([int(k) in row_of_id for k in ids0], dtype=bool)
+    if matched.any():
+        rows_t = np.array([row_of_id[int(k)] for k in ids0[matched]], dtype=np.int64)
+        r, t = box_motions(b0[matched], b1[rows_t], method)
+        rot[:m][matched] = r
+        trans[:m][matched] = t
+        box_valid[:m] = matched
+    if lidar_t_SE3_lidar_tm1 is not None:
+        rot[m] = lidar_t_SE3_lidar_tm1.rotation
+        trans[m] = lidar_t_SE3_lidar_tm1.translation
+        box_valid[m] = True
+
+    idx = points_in_boxes(p, b0, box_margin) if m else np.full(n, -1, dtype=np.int32)
+    row = np.where(idx >= 0, idx, m)
+    valid = box_valid[row]
+    track_id = np.where(idx >= 0, ids0[np.maximum(idx, 0)] if m else -1, -1).astype(np.int32)
+    if exclude_boxes_tm1 is not None and len(exclude_boxes_tm1):
+        excluded = (idx < 0) & (points_in_boxes(p, exclude_boxes_tm1, box_margin) >= 0)
+        valid = valid & ~excluded
+
+    moved = p @ rot[m].T + trans[m]
+    inside = np.flatnonzero(idx >= 0)
+    moved[inside] = np.einsum("nij,nj->ni", rot[row[inside]], p[inside]) + trans[row[inside]]
+    flow = np.where(valid[:, None], moved - p, 0.0).astype(np.float32)
+    return FlowLabels(flow=flow, valid=valid, track_id=track_id)
