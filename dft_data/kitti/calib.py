@@ -56,7 +56,7 @@ class Calib:
 
     @property
     def lidar_SE3_cam(self) -> NDArray[np.float64]:
-        """(4, 4) inverse of :attr:`cam_SE3_lidar` (a general matrix inverse: R_rect need not be orthonormal)."""
+        """(4, 4) inverse of :attr:`cam_SE3_lidar` (a general inverse: R_rect need not be orthonormal)."""
         return np.linalg.inv(self.cam_SE3_lidar)
 
     @property
@@ -121,8 +121,11 @@ def format_calib(calib: Calib, style: str = "tracking") -> str:
         if style == "tracking"
         else ["P0:", "P1:", "P2:", "P3:", "R0_rect:", "Tr_velo_to_cam:", "Tr_imu_to_velo:"]
     )
-    arrays = [calib.P0, calib.P1, calib.P2, calib.P3, calib.R_rect, calib.Tr_velo_to_cam, calib.Tr_imu_to_velo]
-    return "".join(f"{n} {' '.join(f'{v:.16e}' for v in a.reshape(-1))}\n" for n, a in zip(names, arrays, strict=True))
+    arrays = [calib.P0, calib.P1, calib.P2, calib.P3, calib.R_rect, calib.Tr_velo_to_cam,
+              calib.Tr_imu_to_velo]
+    return "".join(
+        f"{n} {' '.join(f'{v:.16e}' for v in a.reshape(-1))}\n" for n, a in zip(names, arrays, strict=True)
+    )
 
 
 def write_calib(path: str | Path, calib: Calib, style: str = "tracking") -> None:

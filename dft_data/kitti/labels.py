@@ -1,0 +1,295 @@
+"""KITTI labels: tracking ``label_02/SSSS.txt`` (17 columns, results add an 18th ``score``) and object
+``label_2/NNNNNN.txt`` (15 columns, results add a 16th), as pandas DataFrames or typed records, and their
+conversion to and from lidar boxes.
+
+Camera-frame columns: ``h w l`` (m), ``x y z`` the bottom centre in the rectified camera frame, ``ry``
+about camera +y, ``alpha`` the observation angle, ``x1 y1 x2 y2`` the 2D box in image pixels. DontCare rows
+carry track id -1 and dummy 3D values (-1000 / -10); they are read and written like any other row.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from dft_data.atomic import write_text
+from dft_data.errors import DftInputError
+from dft_data.geometry import (
+    KITTI_IMAGE_SIZE,
+    alpha_from_ry,
+    camera_to_lidar_boxes,
+    lidar_to_camera_boxes,
+    project_boxes,
+)
+from dft_data.kitti.calib import Calib
+
+#: Types of the KITTI tracking labels (``Person`` is KITTI's person sitting) and of the object labels.
+TRACKING_TYPES = ("Car", "Van", "Truck", "Pedestrian", "Person", "Cyclist", "Tram", "Misc", "DontCare")
+OBJECT_TYPES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare")
+
+OBJECT_COLUMNS = ["type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",
+                  "h", "w", "l", "x", "y", "z", "ry"]
+LABEL_COLUMNS = ["frame", "track_id", *OBJECT_COLUMNS]
+_INT_COLUMNS = ("frame", "track_id", "occluded")
+
+
+def read_rows(path: Path, sep: str | None = None) -> tuple[list[list[str]], list[int]]:
+    """Tokens of each non-blank line of a text file and the lines' 1-based numbers."""
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise DftInputError(path, f"cannot read: {e.strerror}") from e
+    except UnicodeDecodeError as e:
+        raise DftInputError(path, "not a text file") from e
+    rows: list[list[str]] = []
+    linenos: list[int] = []
+    for i, line in enumerate(text.splitlines(), start=1):
+        if line.strip():
+            rows.append([t.strip() for t in line.split(sep)] if sep else line.split())
+            linenos.append(i)
+    return rows, linenos
+
+
+def float_block(path: Path, rows: list[list[str]], linenos: list[int], what: str) -> NDArray[np.float64]:
+    """Parse equally long token rows (N, K) as finite float64; a bad value names its line."""
+    if not rows:
+        return np.zeros((0, 0))
+    try:
+        values = np.array(rows, dtype=np.float64)
+    except ValueError:
+        for row, lineno in zip(rows, linenos, strict=True):
+            for token in row:
+                try:
+                    float(token)
+                except ValueError:
+                    raise DftInputError(path, f"non-numeric {what} value {token!r}", lineno) from None
+        raise
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        raise DftInputError(path, f"non-finite {what} value", linenos[int(np.argmax(bad))])
+    return values
+
+
+def check_integral(
+    path: Path, values: NDArray[np.float64], linenos: list[int], name: str
+) -> NDArray[np.int64]:
+    """Integer column (N,) from parsed floats; a fractional value names its line."""
+    bad = values != np.round(values)
+    if bad.any():
+        raise DftInputError(path, f"{name} must be an integer", linenos[int(np.argmax(bad))])
+    return values.astype(np.int64)
+
+
+def _parse_labels(path: str | Path, columns: list[str], types: tuple[str, ...]) -> pd.DataFrame:
+    path = Path(path)
+    rows, linenos = read_rows(path)
+    n = len(columns)
+    if not rows:
+        return _empty(columns)
+    ncols = len(rows[0])
+    for row, lineno in zip(rows, linenos, strict=True):
+        if len(row) != ncols or ncols not in (n, n + 1):
+            raise DftInputError(
+                path, f"expected {n} or {n + 1} columns (the same on every line), got {len(row)}", lineno
+            )
+    cols = columns + (["score"] if ncols == n + 1 else [])
+    t = cols.index("type")
+    type_col = [r[t] for r in rows]
+    known = set(types)
+    for name, lineno in zip(type_col, linenos, strict=True):
+        if name not in known:
+            raise DftInputError(path, f"unknown type {name!r} (expected one of {', '.join(types)})", lineno)
+    values = float_block(path, [r[:t] + r[t + 1:] for r in rows], linenos, "label")
+    numeric = [c for c in cols if c != "type"]
+    data: dict[str, object] = {"type": type_col}
+    for j, c in enumerate(numeric):
+        col = check_integral(path, values[:, j], linenos, c) if c in _INT_COLUMNS else values[:, j]
+        if c == "frame" and (col < 0).any():
+            raise DftInputError(path, "frame must be >= 0", linenos[int(np.argmax(col < 0))])
+        data[c] = col
+    return pd.DataFrame(data)[cols]
+
+
+def _empty(columns: list[str]) -> pd.DataFrame:
+    return pd.DataFrame(
+        {c: pd.Series(dtype=str if c == "type" else np.int64 if c in _INT_COLUMNS else np.float64)
+         for c in columns}
+    )
+
+
+def _format_labels(df: pd.DataFrame, columns: list[str], precision: int) -> str:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ValueError(f"label DataFrame lacks columns {missing}")
+    cols = columns + (["score"] if "score" in df.columns else [])
+    parts: list[NDArray[np.str_]] = []
+    for c in cols:
+        v = df[c].to_numpy()
+        if c == "type":
+            parts.append(v.astype(str))
+        elif c in _INT_COLUMNS:
+            parts.append(np.char.mod("%d", v.astype(np.int64)))
+        else:
+            parts.append(np.char.mod(f"%.{precision}f", v.astype(np.float64)))
+    if not parts or len(df) == 0:
+        return ""
+    lines = parts[0]
+    for p in parts[1:]:
+        lines = np.char.add(np.char.add(lines, " "), p)
+    return "\n".join(lines.tolist()) + "\n"
+
+
+def read_tracking_labels(path: str | Path) -> pd.DataFrame:
+    """A ``label_02`` file (17 columns, or 18 with ``score``) as a DataFrame with :data:`LABEL_COLUMNS`
+    (+ ``score``): frame / track_id / occluded int64, type str, the rest float64. An empty file gives an
+    empty frame. A wrong column count, unknown type, non-numeric or non-finite value names the line."""
+    return _parse_labels(path, LABEL_COLUMNS, TRACKING_TYPES)
+
+
+def write_tracking_labels(path: str | Path, df: pd.DataFrame, precision: int = 6) -> None:
+    """Write a label DataFrame as KITTI tracking labels, atomically; ``score`` present -> 18 columns."""
+    write_text(path, _format_labels(df, LABEL_COLUMNS, precision))
+
+
+def read_object_labels(path: str | Path) -> pd.DataFrame:
+    """A ``label_2`` file (15 columns, or 16 with ``score``) as a DataFrame with :data:`OBJECT_COLUMNS`."""
+    return _parse_labels(path, OBJECT_COLUMNS, OBJECT_TYPES)
+
+
+def write_object_labels(path: str | Path, df: pd.DataFrame, precision: int = 2) -> None:
+    """Write object labels atomically (KITTI writes 2 decimals; ``precision=6`` for exact round trips)."""
+    write_text(path, _format_labels(df, OBJECT_COLUMNS, precision))
+
+
+@dataclass(frozen=True)
+class LabelRow:
+    """One tracking label row; ``score`` is None for ground truth (17 columns)."""
+
+    frame: int
+    track_id: int
+    type: str
+    truncated: float
+    occluded: int
+    alpha: float
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    h: float
+    w: float
+    l: float  # noqa: E741  (KITTI's name for the length)
+    x: float
+    y: float
+    z: float
+    ry: float
+    score: float | None = None
+
+    @property
+    def bbox(self) -> tuple[float, float, float, float]:
+        """2D box ``(x1, y1, x2, y2)`` in image pixels."""
+        return (self.x1, self.y1, self.x2, self.y2)
+
+    @property
+    def location(self) -> tuple[float, float, float]:
+        """Bottom centre ``(x, y, z)`` in the rectified camera frame."""
+        return (self.x, self.y, self.z)
+
+    @property
+    def dimensions(self) -> tuple[float, float, float]:
+        """``(h, w, l)`` in metres."""
+        return (self.h, self.w, self.l)
+
+
+def iter_label_rows(df: pd.DataFrame) -> Iterator[LabelRow]:
+    """Typed records of a tracking label DataFrame, in row order."""
+    has_score = "score" in df.columns
+    for rec in df[LABEL_COLUMNS + (["score"] if has_score else [])].itertuples(index=False):
+        yield LabelRow(
+            frame=int(rec.frame), track_id=int(rec.track_id), type=str(rec.type),
+            truncated=float(rec.truncated), occluded=int(rec.occluded), alpha=float(rec.alpha),
+            x1=float(rec.x1), y1=float(rec.y1), x2=float(rec.x2), y2=float(rec.y2),
+            h=float(rec.h), w=float(rec.w), l=float(rec.l),
+            x=float(rec.x), y=float(rec.y), z=float(rec.z), ry=float(rec.ry),
+            score=float(rec.score) if has_score else None,
+        )
+
+
+def label_rows_to_frame(rows: Sequence[LabelRow]) -> pd.DataFrame:
+    """DataFrame of typed records (the inverse of :func:`iter_label_rows`); ``score`` kept if all have one."""
+    with_score = bool(rows) and all(r.score is not None for r in rows)
+    cols = LABEL_COLUMNS + (["score"] if with_score else [])
+    if not rows:
+        return _empty(cols)
+    names = [f.name for f in fields(LabelRow)]
+    df = pd.DataFrame([[getattr(r, n) for n in names] for r in rows], columns=names)[cols]
+    return df.astype({c: np.int64 for c in _INT_COLUMNS} | {"type": str})
+
+
+def read_tracking_label_rows(path: str | Path) -> list[LabelRow]:
+    """A ``label_02`` file as typed records."""
+    return list(iter_label_rows(read_tracking_labels(path)))
+
+
+def labels_to_lidar_boxes(df: pd.DataFrame, calib: Calib) -> NDArray[np.float64]:
+    """Lidar boxes (M, 7) ``(x, y, z, l, w, h, yaw)`` of the label rows (camera frame) via ``calib``.
+    DontCare rows give their dummy boxes; filter them first if they are not wanted."""
+    return camera_to_lidar_boxes(
+        df[["x", "y", "z"]].to_numpy(np.float64),
+        df[["h", "w", "l"]].to_numpy(np.float64),
+        df["ry"].to_numpy(np.float64),
+        calib.cam_SE3_lidar,
+    )
+
+
+def lidar_boxes_to_labels(
+    boxes: NDArray[np.floating],
+    calib: Calib,
+    types: str | Sequence[str],
+    track_ids: Sequence[int] | NDArray[np.integer] | None = None,
+    frames: Sequence[int] | NDArray[np.integer] | int | None = None,
+    image_size: tuple[int, int] = KITTI_IMAGE_SIZE,
+    truncated: Sequence[float] | NDArray[np.floating] | None = None,
+    occluded: Sequence[int] | NDArray[np.integer] | None = None,
+    scores: Sequence[float] | NDArray[np.floating] | None = None,
+) -> pd.DataFrame:
+    """Label rows (:data:`LABEL_COLUMNS`, + ``score`` if given) of lidar boxes (M, 7).
+
+    Location / dimensions / ry by the exact inverse of :func:`labels_to_lidar_boxes`,
+    ``alpha = ry - atan2(x, z)``, the 2D box from :func:`dft_data.geometry.project_boxes` with ``calib.P2``
+    (clipped to ``image_size`` = (width, height); zeros for a box outside the image). Defaults: frame 0,
+    track id -1, truncated = the projected truncation fraction in [0, 1], occluded 0.
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    m = len(b)
+    loc, hwl, ry = lidar_to_camera_boxes(b, calib.cam_SE3_lidar)
+    xyxy, trunc, _ = project_boxes(b, calib.cam_SE3_lidar, calib.P2, image_size)
+
+    def column(v: object, default: object, dtype: type) -> NDArray:
+        if v is None:
+            v = default
+        a = np.asarray(v, dtype=dtype)
+        a = np.broadcast_to(a, (m,)) if a.ndim == 0 else a
+        if a.shape != (m,):
+            raise ValueError(f"expected {m} values, got shape {a.shape}")
+        return np.array(a)
+
+    data = {
+        "frame": column(frames, 0, np.int64),
+        "track_id": column(track_ids, -1, np.int64),
+        "type": column(types, "", object),
+        "truncated": column(truncated, trunc, np.float64),
+        "occluded": column(occluded, 0, np.int64),
+        "alpha": alpha_from_ry(ry, loc),
+        "x1": xyxy[:, 0], "y1": xyxy[:, 1], "x2": xyxy[:, 2], "y2": xyxy[:, 3],
+        "h": hwl[:, 0], "w": hwl[:, 1], "l": hwl[:, 2],
+        "x": loc[:, 0], "y": loc[:, 1], "z": loc[:, 2],
+        "ry": ry,
+    }
+    if scores is not None:
+        data["score"] = column(scores, 0.0, np.float64)
+    return pd.DataFrame(data)
