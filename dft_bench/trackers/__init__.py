@@ -1,0 +1,27 @@
+"""The bundled online trackers (AB3DMOT, box translation, DetFlowTrack) and their flow sources."""
+
+from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTClassConfig, AB3DMOTConfig
+from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput, associate
+from dft_bench.trackers.detflowtrack import DetFlowTrackTracker
+from dft_bench.trackers.flow_sources import FLOW_SOURCES, IcpFlow, ModelFlow, OracleFlow, make_flow_source
+from dft_bench.trackers.flow_tracker import FlowTrackerConfig
+from dft_bench.trackers.translation import TranslationTracker
+
+__all__ = [
+    "AB3DMOT",
+    "FLOW_SOURCES",
+    "AB3DMOTClassConfig",
+    "AB3DMOTConfig",
+    "DetFlowTrackTracker",
+    "Detections",
+    "FlowTrackerConfig",
+    "FrameInput",
+    "GroundTruth",
+    "IcpFlow",
+    "ModelFlow",
+    "OracleFlow",
+    "TrackOutput",
+    "TranslationTracker",
+    "associate",
+    "make_flow_source",
+]
