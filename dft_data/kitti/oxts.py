@@ -172,8 +172,9 @@ def lidar_poses(
 ) -> NDArray[np.float64]:
     """``world_SE3_lidar`` (F, 4, 4) = ``world_SE3_imu @ inv(Tr_imu_to_velo)`` (Tr_imu_to_velo is
     ``lidar_SE3_imu``)."""
-    imu_SE3_lidar = calib.lidar_SE3_imu.inverse().as_matrix()
-    return oxts_to_world_SE3_imu(oxts, origin) @ imu_SE3_lidar
+    lidar_SE3_imu = np.eye(4)
+    lidar_SE3_imu[:3, :] = calib.Tr_imu_to_velo
+    return oxts_to_world_SE3_imu(oxts, origin) @ np.linalg.inv(lidar_SE3_imu)
 
 
 def ego_motion(world_SE3_lidar: NDArray[np.floating], tm1: int, t: int) -> SE3:
