@@ -1,0 +1,178 @@
+"""GT database: difficulty rules, cutting objects, storage round trips (real KITTI object frames and a
+hand-made tracking root with known motion), lazy loading and bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dft_data.errors import DftInputError
+from dft_data.geometry import SE3, box_poses, points_in_boxes, transform_boxes
+from dft_data.gtdb import GTDatabase, build_gtdb, cut_objects, kitti_difficulty
+from dft_data.kitti.calib import read_calib, write_calib
+from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, write_tracking_labels
+from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
+from dft_data.kitti.root import ObjectRoot
+from dft_data.kitti.velodyne import write_velodyne
+
+
+def _difficulty_reference(h: float, occ: int, trunc: float) -> int:
+    if h >= 40 and occ <= 0 and trunc <= 0.15:
+        return 0
+    if h >= 25 and occ <= 1 and trunc <= 0.30:
+        return 1
+    if h >= 25 and occ <= 2 and trunc <= 0.50:
+        return 2
+    return -1
+
+
+def test_difficulty_hand_cases() -> None:
+    h = [40.0, 39.99, 25.0, 24.99, 100.0, 100.0, 100.0, 100.0, 30.0]
+    occ = [0, 0, 1, 0, 2, 3, 0, 0, 2]
+    trunc = [0.15, 0.0, 0.30, 0.0, 0.5, 0.0, 0.16, 0.51, 0.31]
+    assert kitti_difficulty(h, occ, trunc).tolist() == [0, 1, 1, -1, 2, -1, 1, -1, 2]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0, 200, allow_nan=False),
+    st.integers(0, 3),
+    st.sampled_from([0.0, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0, 2.0]),
+)
+def test_difficulty_matches_reference(h: float, occ: int, trunc: float) -> None:
+    assert int(kitti_difficulty([h], [occ], [trunc])[0]) == _difficulty_reference(h, occ, trunc)
+
+
+def test_cut_objects_local_frame() -> None:
+    box = np.array([[10.0, 5.0, -1.0, 4.0, 2.0, 1.5, 0.7]])
+    local = np.array([[1.0, 0.5, 0.2], [-1.9, -0.9, -0.7], [3.0, 0.0, 0.0]])
+    world = SE3.from_yaw(0.7, box[0, :3]).transform_from(local)
+    scan = np.column_stack([world, [0.1, 0.2, 0.3]]).astype(np.float32)
+    pts, counts = cut_objects(scan, box)
+    assert counts.tolist() == [2]
+    np.testing.assert_allclose(pts[0][:, :3], local[:2], atol=1e-5)
+    np.testing.assert_allclose(pts[0][:, 3], [0.1, 0.2], atol=1e-7)
+
+
+def test_object_database_round_trip(kitti_object: Path, tmp_path: Path) -> None:
+    db = build_gtdb(kitti_object, tmp_path / "db", "object", progress=False)
+    again = GTDatabase.open(tmp_path / "db")
+    pd.testing.assert_frame_equal(db.objects, again.objects)
+    assert isinstance(again.all_points, np.memmap)
+    o = db.objects
+    assert o["class"].tolist() == ["Pedestrian", "Truck", "Car", "Cyclist", "Misc", "Car"]
+    assert o["difficulty"].tolist() == [0, 1, -1, -1, 0, 1]
+    assert o["frame"].tolist() == [0, 1, 1, 1, 2, 2]
+    root = ObjectRoot(kitti_object)
+    for frame in (0, 1, 2):
+        labels = root.labels(frame)
+        labels = labels[labels["type"] != "DontCare"].reset_index(drop=True)
+        rows = np.flatnonzero(o["frame"].to_numpy() == frame)
+        boxes = labels_to_lidar_boxes(labels, root.calib(frame))
+        np.testing.assert_allclose(db.boxes(rows), boxes, atol=1e-12)
+        for c in ("truncated", "occluded", "alpha", "x1", "y1", "x2", "y2"):
+            np.testing.assert_allclose(o[c].to_numpy()[rows], labels[c].to_numpy(dtype=np.float64))
+        scan = np.asarray(root.read_scan(frame))
+        poses = box_poses(boxes)
+        for k, i in enumerate(rows):
+            # Every scan point inside the box, and nothing else, is stored (back in lidar coordinates).
+            inside = scan[points_in_boxes(scan, boxes[k : k + 1]) == 0]
+            local = db.points(int(i)).astype(np.float64)
+            back = local[:, :3] @ poses[k, :3, :3].T + poses[k, :3, 3]
+            assert len(local) == o["num_points"].iloc[i] == len(inside)
+            np.testing.assert_allclose(back, inside[:, :3], atol=1e-4)
+            np.testing.assert_array_equal(local[:, 3], inside[:, 3])
+            half = boxes[k, 3:6] / 2 + 1e-4
+            assert (np.abs(local[:, :3]) <= half).all()
+    s = db.summary()
+    assert s["objects"].sum() == 6 and s["points"].sum() == db.all_points.shape[0]
+    assert s.loc[s["class"] == "Car", "difficulty"].tolist() == ["moderate", "unknown"]
+    assert db.select("Car", min_points=10).tolist() == [5]
+    assert db.select("Car", difficulties=[-1]).tolist() == [2]
+    assert db.pairs is None
+
+
+def _world_boxes(f: int) -> np.ndarray:
+    """Two tracks in the world: a car turning and a pedestrian walking."""
+    return np.array(
+        [
+            [12.0 + 2.0 * f, 3.0, -0.9, 4.0, 1.8, 1.5, 0.1 + 0.05 * f],
+            [15.0, -4.0 + 0.3 * f, -0.8, 0.8, 0.6, 1.8, 1.2],
+        ]
+    )
+
+
+def _world_SE3_lidar(f: int) -> SE3:
+    return SE3.from_yaw(0.02 * f, [1.0 * f, 0.2 * f, 0.0])
+
+
+def make_tracking_root(path: Path, kitti_tracking: Path, n_frames: int = 4, seed: int = 0) -> Path:
+    """A tiny KITTI tracking root (sequence 0000) with two tracks of known world motion and oxts."""
+    rng = np.random.default_rng(seed)
+    calib = read_calib(kitti_tracking / "calib" / "0000.txt")
+    base = path / "training"
+    write_calib(base / "calib" / "0000.txt", calib)
+    rows = []
+    lidar_SE3_imu = calib.lidar_SE3_imu
+    world_imu = np.stack([(_world_SE3_lidar(f) @ lidar_SE3_imu).as_matrix() for f in range(n_frames)])
+    write_oxts(base / "oxts" / "0000.txt", world_SE3_imu_to_oxts(world_imu, 49.0, 8.4, 110.0))
+    for f in range(n_frames):
+        boxes = transform_boxes(_world_SE3_lidar(f).inverse(), _world_boxes(f))
+        ground = np.column_stack([rng.uniform(-30, 30, (3000, 2)), np.full(3000, -1.73), rng.random(3000)])
+        obj = []
+        for b in boxes:
+            local = rng.uniform(-0.45, 0.45, (200, 3)) * b[3:6]
+            obj.append(np.column_stack([SE3.from_yaw(b[6], b[:3]).transform_from(local), rng.random(200)]))
+        write_velodyne(base / "velodyne" / "0000" / f"{f:06d}.bin", np.vstack([ground, *obj]))
+        lab = lidar_boxes_to_labels(
+            boxes, calib, ["Car", "Pedestrian"], track_ids=[0, 1], frames=f, truncated=[0, 0]
+        )
+        dc = lidar_boxes_to_labels(
+            np.array([[40.0, 0, -1, 2, 2, 2, 0]]), calib, "DontCare", track_ids=[-1], frames=f
+        )
+        rows += [lab, dc]
+    write_tracking_labels(base / "label_02" / "0000.txt", pd.concat(rows, ignore_index=True))
+    return path
+
+
+def test_tracking_database_pairs(kitti_tracking: Path, tmp_path: Path) -> None:
+    root = make_tracking_root(tmp_path / "root", kitti_tracking)
+    db = build_gtdb(root, tmp_path / "db", "tracking", progress=False)
+    o = db.objects
+    assert len(o) == 8 and set(o["class"]) == {"Car", "Pedestrian"}
+    assert (o["num_points"] == 200).all()
+    assert o["seq"].unique().tolist() == ["0000"]
+    assert db.pairs is not None and len(db.pairs) == 6
+    p = db.pairs
+    assert p["ego_known"].all()
+    np.testing.assert_array_equal(p["frame_t"] - p["frame_tm1"], 1)
+    np.testing.assert_array_equal(o["track_id"].to_numpy()[p["entry_tm1"]], p["track_id"])
+    np.testing.assert_array_equal(o["frame"].to_numpy()[p["entry_t"]], p["frame_t"])
+    for _, r in p.iterrows():
+        w0 = _world_boxes(int(r["frame_tm1"]))[int(r["track_id"])]
+        w1 = _world_boxes(int(r["frame_t"]))[int(r["track_id"])]
+        expect = SE3.from_yaw(w0[6], w0[:3]).inverse().transform_from(w1[:3])
+        np.testing.assert_allclose([r["dx"], r["dy"], r["dz"]], expect, atol=2e-4)
+        assert r["dyaw"] == pytest.approx(w1[6] - w0[6], abs=1e-5)
+    again = GTDatabase.open(tmp_path / "db")
+    pd.testing.assert_frame_equal(again.pairs, db.pairs)
+    np.testing.assert_array_equal(np.asarray(again.all_points), np.asarray(db.all_points))
+
+
+def test_bad_inputs(tmp_path: Path) -> None:
+    with pytest.raises(DftInputError, match="not a GT database"):
+        GTDatabase.open(tmp_path)
+    (tmp_path / "objects.parquet").write_bytes(b"not parquet")
+    with pytest.raises(DftInputError, match="objects.parquet"):
+        GTDatabase.open(tmp_path)
+    empty = tmp_path / "empty" / "training" / "label_2"
+    empty.mkdir(parents=True)
+    with pytest.raises(DftInputError, match="no frame"):
+        build_gtdb(tmp_path / "empty", tmp_path / "db", "object", progress=False)
+    with pytest.raises(ValueError, match="source"):
+        build_gtdb(tmp_path / "empty", tmp_path / "db", "nuscenes", progress=False)  # type: ignore[arg-type]
