@@ -1,0 +1,185 @@
+"""Pure functions of a hard set: draw per-object perturbations, keep boxes apart in BEV, move the points.
+
+A perturbation is ``(dx, dy, dyaw)``: a translation of the box centre in the lidar x-y plane (m) and a yaw
+about the box's own centre (rad). Boxes are (M, 7) lidar boxes, points (N, 4) float32 velodyne records.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dft_data.geometry import bev_intersection, box_motion, points_in_boxes, wrap_angle
+from dft_data.hardset.config import HardsetConfig
+
+
+def _truncated_normal(rng: np.random.Generator, n: int, clip: float | None) -> NDArray[np.float64]:
+    """(n, 3) standard normals; with ``clip``, every value beyond ``clip`` is redrawn until it is within."""
+    z = rng.standard_normal((n, 3))
+    if clip is None:
+        return z
+    bad = np.abs(z) > clip
+    while bad.any():
+        z[bad] = rng.standard_normal(int(bad.sum()))
+        bad = np.abs(z) > clip
+    return z
+
+
+def draw_perturbations(rng: np.random.Generator, n: int, config: HardsetConfig) -> NDArray[np.float64]:
+    """Draw n perturbations (n, 3) ``dx, dy`` (m, lidar frame) and ``dyaw`` (rad) from ``config.dist``."""
+    if config.dist == "uniform":
+        u = rng.random((n, 4))
+        dist = u[:, 0] * config.max_trans
+        theta = u[:, 1] * (2.0 * np.pi)
+        sign = np.where(u[:, 3] < 0.5, -1.0, 1.0)
+        dyaw = sign * u[:, 2] * np.radians(config.max_yaw_deg)
+        return np.column_stack([dist * np.cos(theta), dist * np.sin(theta), dyaw])
+    z = _truncated_normal(rng, n, config.clip_sigmas)
+    return z * np.array([config.sigma_trans, config.sigma_trans, np.radians(config.sigma_yaw_deg)])
+
+
+def perturb_boxes(boxes: NDArray[np.floating], perturbations: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Boxes (M, 7) moved by perturbations (M, 3): centre + (dx, dy, 0), yaw + dyaw (wrapped)."""
+    b = np.array(boxes, dtype=np.float64).reshape(-1, 7)
+    p = np.asarray(perturbations, dtype=np.float64).reshape(-1, 3)
+    b[:, 0] += p[:, 0]
+    b[:, 1] += p[:, 1]
+    b[:, 6] = wrap_angle(b[:, 6] + p[:, 2])
+    return b
+
+
+@dataclass(frozen=True)
+class FramePerturbation:
+    """The outcome for one frame's boxes (M, 7).
+
+    perturbations: (M, 3) ``dx, dy, dyaw`` applied (zeros for non-targets); boxes: (M, 7) the moved boxes;
+    redraws: draws beyond each target's first; halvings: times a draw was halved;
+    reduced: (M,) targets whose applied perturbation is a halved draw; unmoved: (M,) targets that
+    found no free pose and kept their original one.
+    """
+
+    perturbations: NDArray[np.float64]
+    boxes: NDArray[np.float64]
+    redraws: int
+    halvings: int
+    reduced: NDArray[np.bool_]
+    unmoved: NDArray[np.bool_]
+
+
+def perturb_frame(
+    boxes: NDArray[np.floating], targets: NDArray[np.bool_], rng: np.random.Generator, config: HardsetConfig
+) -> FramePerturbation:
+    """Perturb the targets among one frame's boxes (M, 7) so that no pair overlaps in BEV that did not before.
+
+    Targets are placed one after another in row order. A candidate pose is checked against every other
+    box as it stands (moved targets at their new pose, the rest at their original one), so each pair is
+    checked once with both final poses and the original pose of an unplaced target is always free.
+    Pairs that already overlapped in the input are exempt.
+    """
+    b = np.array(boxes, dtype=np.float64).reshape(-1, 7)
+    targets = np.asarray(targets, dtype=bool)
+    m = len(b)
+    pert = np.zeros((m, 3))
+    reduced = np.zeros(m, dtype=bool)
+    unmoved = np.zeros(m, dtype=bool)
+    idx = np.flatnonzero(targets)
+    if len(idx) == 0:
+        return FramePerturbation(pert, b.copy(), 0, 0, reduced, unmoved)
+    overlapping = bev_intersection(b, b) > 0.0
+    current = b.copy()
+    first = draw_perturbations(rng, len(idx), config)
+    redraws = 0
+    halvings = 0
+    for k, i in enumerate(idx):
+        checked = ~overlapping[i]
+        checked[i] = False
+
+        def fits(p: NDArray[np.float64], i: int = i, checked: NDArray[np.bool_] = checked) -> bool:
+            inter = bev_intersection(perturb_boxes(b[i], p), current)[0]
+            return not bool(np.any((inter > 0.0) & checked))
+
+        p = first[k]
+        ok = fits(p)
+        tries = 1
+        while not ok and tries < config.max_tries:
+            p = draw_perturbations(rng, 1, config)[0]
+            redraws += 1
+            tries += 1
+            ok = fits(p)
+        halved = 0
+        while not ok and halved < config.max_halvings:
+            p = p * 0.5
+            halved += 1
+            ok = fits(p)
+        halvings += halved
+        if not ok:
+            p = np.zeros(3)
+            unmoved[i] = True
+        reduced[i] = halved > 0 and ok
+        pert[i] = p
+        current[i] = perturb_boxes(b[i], p)[0]
+    return FramePerturbation(pert, current, redraws, halvings, reduced, unmoved)
+
+
+@dataclass(frozen=True)
+class MovedScan:
+    """A scan after its objects moved: points (K, 4) float32 in the original order, less the removed ones.
+
+    kept: (N,) bool over the input points (False: dropped because it ended up inside a box that is not its
+    own); moved: how many points were carried rigidly with a moved box.
+    """
+
+    points: NDArray[np.float32]
+    kept: NDArray[np.bool_]
+    moved: int
+
+    @property
+    def removed(self) -> int:
+        return int((~self.kept).sum())
+
+
+def move_points(
+    points: NDArray[np.floating],
+    boxes_old: NDArray[np.floating],
+    boxes_new: NDArray[np.floating],
+    margin: float = 0.0,
+) -> MovedScan:
+    """Carry each box's points (N, 4) rigidly from boxes_old (M, 7) to boxes_new (M, 7) and drop the points
+    that end up inside a box other than their own, so every box holds only its object.
+
+    Ownership follows :func:`dft_data.geometry.points_in_boxes` with every half extent grown by ``margin``
+    (m) before and after the move (faces inside, deepest box wins); a point of box j moves by
+    ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``.
+    """
+    pts = np.asarray(points)
+    old = np.asarray(boxes_old, dtype=np.float64).reshape(-1, 7)
+    new = np.asarray(boxes_new, dtype=np.float64).reshape(-1, 7)
+    out = np.array(pts, dtype=np.float32)
+    if len(old) == 0 or len(out) == 0:
+        return MovedScan(out, np.ones(len(out), dtype=bool), 0)
+    owner = points_in_boxes(pts, old, margin)
+    changed = np.any(old != new, axis=1)
+    moving = np.append(changed, False)[owner]  # owner -1 reads the appended False
+    sel = np.flatnonzero(moving)
+    if len(sel):
+        motions = [box_motion(old[j], new[j]) for j in range(len(old))]
+        rot = np.stack([t.rotation for t in motions])
+        trans = np.stack([t.translation for t in motions])
+        o = owner[sel]
+        p = out[sel, :3].astype(np.float64)
+        out[sel, :3] = (np.einsum("kij,kj->ki", rot[o], p) + trans[o]).astype(np.float32)
+    new_owner = points_in_boxes(out, new, margin)
+    intruder = (new_owner >= 0) & (new_owner != owner)
+    # A point deepest in its own box may still lie in a neighbour that overlaps that box (pairs that
+    # overlapped in the input may still do): test those pairs explicitly.
+    grown = new.copy()
+    grown[:, 3:5] += 2.0 * margin
+    both = bev_intersection(grown, grown) > 0.0
+    np.fill_diagonal(both, False)
+    for j, k in zip(*np.nonzero(both), strict=True):
+        own = np.flatnonzero((owner == j) & ~intruder)
+        if len(own):
+            intruder[own[points_in_boxes(out[own], new[k : k + 1], margin) >= 0]] = True
+    return MovedScan(out[~intruder], ~intruder, len(sel))
