@@ -25,7 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from dft_data.atomic import write_json, write_npz
 from dft_data.errors import DftInputError
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN, METHODS, FlowLabels, Method, compute_flow
-from dft_data.flow.tracklets import DEFAULT_CLASSES, resolve_classes, sequence_boxes
+from dft_data.flow.tracklets import DEFAULT_CLASSES, SequenceBoxes, resolve_classes, sequence_boxes
 from dft_data.geometry import SE3
 from dft_data.kitti.oxts import ego_motion
 from dft_data.kitti.root import TrackingRoot
@@ -169,6 +169,26 @@ def sequence_pairs(
     return n, pairs, skipped
 
 
+def make_job(
+    seq: str,
+    tm1: int,
+    t: int,
+    boxes: SequenceBoxes,
+    ego: NDArray[np.float64] | None,
+    config: FlowConfig,
+    scan_path: str = "",
+    out_path: str = "",
+) -> PairJob:
+    """The job of pair (tm1, t) from the sequence's boxes and the ego motion (4, 4) or None."""
+    b0, b1 = boxes.at(tm1), boxes.at(t)
+    return PairJob(
+        seq=seq, frame_tm1=tm1, frame_t=t, scan_path=scan_path, out_path=out_path,
+        boxes_tm1=b0.boxes, track_ids_tm1=b0.track_ids, boxes_t=b1.boxes, track_ids_t=b1.track_ids,
+        exclude_tm1=boxes.excluded_at(tm1).boxes, lidar_t_SE3_lidar_tm1=ego,
+        method=config.method, box_margin=config.box_margin,
+    )
+
+
 def plan_sequence(root: TrackingRoot, seq: str, out: Path, config: FlowConfig) -> SequencePlan:
     """The jobs of one sequence (labels, calib and poses read here, once)."""
     n, pairs, skipped = sequence_pairs(root, seq, config.stride)
@@ -178,15 +198,9 @@ def plan_sequence(root: TrackingRoot, seq: str, out: Path, config: FlowConfig) -
         raise DftInputError(root.oxts_path(seq), f"{len(poses)} oxts lines, frame {pairs[-1][1]} needs more")
     jobs = []
     for tm1, t in pairs:
-        b0, b1 = boxes.at(tm1), boxes.at(t)
         ego = None if poses is None else ego_motion(poses, tm1, t).as_matrix()
-        jobs.append(PairJob(
-            seq=seq, frame_tm1=tm1, frame_t=t,
-            scan_path=str(root.velodyne_path(seq, tm1)), out_path=str(out / seq / f"{tm1:06d}.npz"),
-            boxes_tm1=b0.boxes, track_ids_tm1=b0.track_ids, boxes_t=b1.boxes, track_ids_t=b1.track_ids,
-            exclude_tm1=boxes.excluded_at(tm1).boxes, lidar_t_SE3_lidar_tm1=ego,
-            method=config.method, box_margin=config.box_margin,
-        ))
+        jobs.append(make_job(seq, tm1, t, boxes, ego, config, str(root.velodyne_path(seq, tm1)),
+                             str(out / seq / f"{tm1:06d}.npz")))
     return SequencePlan(seq=seq, num_frames=n, ego_known=poses is not None, jobs=jobs, skipped=skipped)
 
 
