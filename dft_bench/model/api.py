@@ -1,0 +1,146 @@
+"""Inference runner of the joint model: detections of a scan and the scene flow of a scan pair.
+
+``load_bundled_model()`` gives the runner with the weights shipped in ``dft_bench/weights``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import OrderedDict
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from dft_bench.model.config import config_from_dict
+from dft_bench.model.data import select_points
+from dft_bench.model.heads import vote_and_nms
+from dft_bench.model.network import DetFlowNet, FrameEncoding, build_network
+from dft_data.errors import DftInputError
+
+BUNDLED_WEIGHTS = "detflownet.pt"
+BUNDLED_CONFIG = "detflownet.json"
+_CACHE_SIZE = 4
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Boxes (M, 7) lidar frame, scores (M,) in [0, 1], class names (M,)."""
+
+    boxes: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    classes: list[str]
+
+
+def _as_scan(points: NDArray[np.floating], what: str) -> NDArray[np.float32]:
+    p = np.asarray(points, dtype=np.float32)
+    if p.ndim != 2 or p.shape[1] != 4:
+        raise ValueError(f"{what} must be (N, 4) x y z reflectance, got {p.shape}")
+    return p
+
+
+class ModelRunner:
+    """Runs a trained :class:`DetFlowNet` on numpy scans (N, 4) float32 in the lidar frame.
+
+    The network reads the points of ``cfg.point_range`` (thinned to ``cfg.input_points``); flow is
+    interpolated from its key points to every point given. The encodings of the last few scans are kept
+    (keyed by a hash of the points read), so ``detect(scan_t)`` after ``flow(scan_tm1, scan_t)`` does not
+    run the backbone again.
+    """
+
+    def __init__(self, model: DetFlowNet, device: str | torch.device = "cpu") -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.cfg = model.cfg
+        self._cache: OrderedDict[bytes, tuple[torch.Tensor, FrameEncoding]] = OrderedDict()
+
+    def _encode(self, points: NDArray[np.float32]) -> tuple[torch.Tensor, FrameEncoding]:
+        sel = points[select_points(points, self.cfg)]
+        if sel.shape[0] < max(self.cfg.cost_k, self.cfg.flow_k, self.cfg.interp_k):
+            raise ValueError(
+                f"only {sel.shape[0]} points inside the model's point range {self.cfg.point_range}"
+            )
+        key = hashlib.blake2b(np.ascontiguousarray(sel).tobytes(), digest_size=16).digest()
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        x = torch.from_numpy(np.ascontiguousarray(sel)).to(self.device)
+        with torch.inference_mode():
+            enc = self.model.encode(x)
+        self._cache[key] = (x, enc)
+        if len(self._cache) > _CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return x, enc
+
+    def _detections(self, enc: FrameEncoding) -> Detections:
+        c = self.cfg
+        boxes, scores, classes = vote_and_nms(
+            enc.boxes.cpu().double().numpy(),
+            enc.scores.cpu().double().numpy(),
+            enc.classes.cpu().numpy(),
+            c.score_threshold,
+            c.nms_iou,
+            c.min_votes,
+        )
+        return Detections(boxes, scores, classes)
+
+    def detect(
+        self, points: NDArray[np.floating]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
+        """Objects in a scan (N, 4): boxes (M, 7) lidar frame, scores (M,), class names."""
+        _, enc = self._encode(_as_scan(points, "points"))
+        d = self._detections(enc)
+        return d.boxes, d.scores, d.classes
+
+    def flow(self, points1: NDArray[np.floating], points2: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Scene flow (N1, 3) float32 of every point of frame t-1 (points1 (N1, 4)) into frame t's lidar
+        coordinates (points2 (N2, 4)), ego motion included."""
+        return self.detect_and_flow(points1, points2)[2]
+
+    def detect_and_flow(
+        self, points1: NDArray[np.floating], points2: NDArray[np.floating]
+    ) -> tuple[Detections, Detections, NDArray[np.float32]]:
+        """Detections of both frames and the flow (N1, 3) of every point of frame t-1."""
+        p1, p2 = _as_scan(points1, "points1"), _as_scan(points2, "points2")
+        _, e1 = self._encode(p1)
+        _, e2 = self._encode(p2)
+        with torch.inference_mode():
+            kp_flow = self.model.keypoint_flow(e1, e2)
+            dense = self.model.dense_flow(torch.from_numpy(p1).to(self.device), e1, kp_flow)
+        return self._detections(e1), self._detections(e2), dense.cpu().numpy().astype(np.float32)
+
+
+def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> ModelRunner:
+    """A runner from a state dict (``weights.pt`` of ``dft train``) and its config JSON."""
+    cpath, wpath = Path(config), Path(weights)
+    try:
+        data = json.loads(cpath.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise DftInputError(cpath, f"cannot read model config: {e}") from None
+    cfg = config_from_dict(data, cpath)
+    model = build_network(cfg.model)
+    try:
+        state = torch.load(wpath, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError) as e:
+        raise DftInputError(wpath, f"cannot read weights: {e}") from None
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise DftInputError(wpath, f"weights do not fit the config {cpath.name}: {e}") from None
+    return ModelRunner(model, device)
+
+
+def bundled_paths() -> tuple[Path, Path]:
+    """(weights, config) of the bundled model inside the installed package."""
+    base = Path(str(resources.files("dft_bench") / "weights"))
+    return base / BUNDLED_WEIGHTS, base / BUNDLED_CONFIG
+
+
+def load_bundled_model(device: str = "cpu") -> ModelRunner:
+    """The runner with the weights trained on the synthetic world and shipped with the package."""
+    weights, config = bundled_paths()
+    return load_model(weights, config, device)

@@ -1,0 +1,172 @@
+"""Training samples from frame pairs: the input points the network sees and their labels.
+
+Pure numpy (no torch): a pair (any object with the fields of :class:`dft_data.augment.sample.AugmentedPair`)
+becomes a :class:`TrainingPair` with the points kept in the model's range, per-point segmentation labels
+and boxes for the detection loss, and the flow with the in-box mask for the flow loss of eq. 8.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dft_bench.model.config import CLASSES, ModelConfig
+from dft_data.augment.augmentor import PairAugmentor
+from dft_data.augment.sample import AugmentedPair
+from dft_data.flow.labels import DEFAULT_BOX_MARGIN
+from dft_data.flow.pairs import load_pair
+from dft_data.geometry import SE3, points_in_boxes
+from dft_data.kitti.root import TrackingRoot
+
+IGNORE = -1
+"""Segmentation label of points in boxes of other labelled types (Van, Truck, ...): not trained on."""
+
+
+class PairLike(Protocol):
+    """The fields of a frame pair used here (those of ``AugmentedPair`` / ``FramePair``)."""
+
+    points1: NDArray[np.float32]
+    points2: NDArray[np.float32]
+    boxes1: NDArray[np.float64]
+    boxes2: NDArray[np.float64]
+    classes1: NDArray[np.str_]
+    classes2: NDArray[np.str_]
+    flow: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+
+
+def select_points(points: NDArray[np.floating], cfg: ModelConfig) -> NDArray[np.int64]:
+    """Indices of the points (N, >=3) the network reads: those inside ``cfg.point_range``, thinned to at
+    most ``cfg.input_points`` by a uniform stride over the scan order (deterministic, no RNG)."""
+    p = np.asarray(points)[:, :3]
+    lo, hi = np.asarray(cfg.point_range[:3]), np.asarray(cfg.point_range[3:])
+    inside = np.flatnonzero(np.all((p >= lo) & (p < hi), axis=1))
+    if inside.shape[0] > cfg.input_points:
+        inside = inside[np.linspace(0, inside.shape[0] - 1, cfg.input_points).round().astype(np.int64)]
+    return inside.astype(np.int64)
+
+
+def point_labels(
+    points: NDArray[np.floating], boxes: NDArray[np.floating], classes: NDArray[np.str_]
+) -> tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.int32]]:
+    """Per-point labels of one frame's points (N, >=3) from its boxes (M, 7) and class names (M,).
+
+    Returns segmentation labels (N,) int64 (0 background, k for ``CLASSES[k - 1]``, ``IGNORE`` in boxes
+    of other types), the box (N, 7) float32 holding each point (zeros for none) and the box index (N,)
+    int32 (-1 for none). Boxes are grown by the flow labels' margin; DontCare boxes are left out.
+    """
+    cls = np.asarray(classes).astype(str)
+    keep = cls != "DontCare"
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep]
+    cls = cls[keep]
+    n = np.asarray(points).shape[0]
+    box_index = np.full(n, -1, dtype=np.int32)
+    if b.shape[0]:
+        box_index = points_in_boxes(np.asarray(points)[:, :3].astype(np.float64), b, DEFAULT_BOX_MARGIN)
+    code = np.array([CLASSES.index(c) + 1 if c in CLASSES else IGNORE for c in cls], dtype=np.int64)
+    seg = np.where(box_index >= 0, code[np.maximum(box_index, 0)] if b.shape[0] else 0, 0).astype(np.int64)
+    point_boxes = np.zeros((n, 7), dtype=np.float32)
+    inbox = box_index >= 0
+    point_boxes[inbox] = b[box_index[inbox]]
+    return seg, point_boxes, box_index
+
+
+@dataclass(frozen=True)
+class TrainingPair:
+    """One training sample, lidar frame of each scan.
+
+    points1 (N1, 4) / points2 (N2, 4) float32: the network's input points; seg1 (N1,) / seg2 (N2,) int64
+    segmentation labels; point_boxes1 (N1, 7) / point_boxes2 (N2, 7) float32 boxes holding the points;
+    flow (N1, 3) float32 labels; inbox (N1,) bool: in an object box with a valid flow (the mask of eq. 8);
+    boxes1 (M1, 7) / classes1 (M1,) and boxes2 / classes2: the frames' object boxes of CLASSES.
+    """
+
+    points1: NDArray[np.float32]
+    points2: NDArray[np.float32]
+    seg1: NDArray[np.int64]
+    seg2: NDArray[np.int64]
+    point_boxes1: NDArray[np.float32]
+    point_boxes2: NDArray[np.float32]
+    flow: NDArray[np.float32]
+    inbox: NDArray[np.bool_]
+    boxes1: NDArray[np.float64]
+    classes1: NDArray[np.str_]
+    boxes2: NDArray[np.float64]
+    classes2: NDArray[np.str_]
+
+
+def _class_boxes(
+    boxes: NDArray[np.floating], classes: NDArray[np.str_]
+) -> tuple[NDArray[np.float64], NDArray]:
+    cls = np.asarray(classes).astype(str)
+    keep = np.isin(cls, CLASSES)
+    return np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep], cls[keep]
+
+
+def build_training_pair(pair: PairLike, cfg: ModelConfig) -> TrainingPair:
+    """The :class:`TrainingPair` of a frame pair for a model config."""
+    s1, s2 = select_points(pair.points1, cfg), select_points(pair.points2, cfg)
+    p1 = np.ascontiguousarray(np.asarray(pair.points1, dtype=np.float32)[s1])
+    p2 = np.ascontiguousarray(np.asarray(pair.points2, dtype=np.float32)[s2])
+    seg1, pb1, idx1 = point_labels(p1, pair.boxes1, pair.classes1)
+    seg2, pb2, _ = point_labels(p2, pair.boxes2, pair.classes2)
+    flow = np.asarray(pair.flow, dtype=np.float32)[s1]
+    inbox = (idx1 >= 0) & np.asarray(pair.valid, dtype=bool)[s1]
+    b1, c1 = _class_boxes(pair.boxes1, pair.classes1)
+    b2, c2 = _class_boxes(pair.boxes2, pair.classes2)
+    return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2)
+
+
+class RootPairs:
+    """The consecutive frame pairs (t-1, t) with both scans of some sequences of a KITTI tracking root,
+    loaded by :func:`dft_data.flow.pairs.load_pair` (flow labels by box transformation, read from a
+    `dft flow` folder when ``flow_dir`` is given), and as training samples, optionally through a
+    :class:`dft_data.augment.PairAugmentor`."""
+
+    def __init__(
+        self,
+        root: TrackingRoot,
+        seqs: Sequence[str],
+        cfg: ModelConfig,
+        augmentor: PairAugmentor | None = None,
+        flow_dir: Path | None = None,
+    ) -> None:
+        self.root, self.cfg, self.augmentor, self.flow_dir = root, cfg, augmentor, flow_dir
+        self.pairs: list[tuple[str, int]] = []
+        for seq in seqs:
+            frames = root.scan_frames(seq)
+            have = set(frames)
+            self.pairs.extend((seq, f) for f in frames if f + 1 in have)
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def pair(self, index: int) -> AugmentedPair:
+        """Pair ``index`` with its flow labels (frame t-1's points moved into frame t's coordinates)."""
+        seq, f = self.pairs[index]
+        fp = load_pair(self.root, seq, f, flow_dir=self.flow_dir)
+        return AugmentedPair(
+            points1=fp.points1,
+            points2=fp.points2,
+            boxes1=fp.boxes1,
+            boxes2=fp.boxes2,
+            track_ids1=fp.track_ids1,
+            track_ids2=fp.track_ids2,
+            classes1=fp.classes1,
+            classes2=fp.classes2,
+            flow=fp.flow,
+            valid=fp.valid,
+            lidar_t_SE3_lidar_tm1=SE3.from_matrix(fp.lidar_t_SE3_lidar_tm1) if fp.ego_known else None,
+        )
+
+    def sample(self, index: int, rng: np.random.Generator) -> TrainingPair:
+        """Training sample of pair ``index``, augmented with ``rng`` when an augmentor is set."""
+        pair = self.pair(index)
+        if self.augmentor is not None:
+            pair = self.augmentor.augment(pair, rng)
+        return build_training_pair(pair, self.cfg)

@@ -1,0 +1,77 @@
+"""Point-cloud operators in plain torch (CPU or CUDA): farthest point sampling, k nearest neighbours,
+gathering and inverse-distance interpolation."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+_KNN_CHUNK_ELEMENTS = 1 << 22  # distance-matrix entries per chunk (16 MB of float32)
+
+
+@torch.no_grad()
+def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
+    """Indices (m,) int64 of ``m`` points of ``xyz`` (N, 3) by farthest point sampling.
+
+    Starts at index 0; each next point is the one farthest from those chosen so far (ties to the lowest
+    index, as ``argmax``). With N < m the FPS order of all N points repeats cyclically.
+    """
+    n = xyz.shape[0]
+    if n == 0:
+        raise ValueError("farthest point sampling of an empty point set")
+    count = min(m, n)
+    idx = torch.zeros(count, dtype=torch.long, device=xyz.device)
+    dist = torch.full((n,), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    # per-axis in-place updates: a handful of fused kernels per iteration instead of temporaries
+    axes = [xyz[:, a].contiguous() for a in range(3)]
+    d, tmp = torch.empty_like(dist), torch.empty_like(dist)
+    last = 0
+    for i in range(1, count):
+        c = xyz[last]
+        torch.sub(axes[0], c[0], out=d)
+        d.mul_(d)
+        for a in (1, 2):
+            torch.sub(axes[a], c[a], out=tmp)
+            d.addcmul_(tmp, tmp)
+        torch.minimum(dist, d, out=dist)
+        last = int(torch.argmax(dist))
+        idx[i] = last
+    if count < m:
+        idx = idx[torch.arange(m, device=xyz.device) % count]
+    return idx
+
+
+def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """The k nearest points of ``ref`` (N, 3) for every point of ``query`` (M, 3).
+
+    Returns (distances (M, k) Euclidean, ascending; indices (M, k) int64 into ref). Needs N >= k.
+    The distance matrix is built in chunks of query rows to bound memory. No gradient flows through the
+    indices; the distances are recomputed from the inputs, so they are differentiable.
+    """
+    n = ref.shape[0]
+    if n < k:
+        raise ValueError(f"knn needs at least k={k} reference points, got {n}")
+    chunk = max(1, _KNN_CHUNK_ELEMENTS // max(n, 1))
+    parts = []
+    with torch.no_grad():
+        for start in range(0, query.shape[0], chunk):
+            d2 = torch.cdist(query[start : start + chunk], ref).pow(2)
+            parts.append(torch.topk(d2, k, dim=1, largest=False, sorted=True).indices)
+    idx = torch.cat(parts) if parts else torch.zeros((0, k), dtype=torch.long, device=query.device)
+    dist = (query[:, None, :] - ref[idx]).pow(2).sum(-1).clamp_min(1e-20).sqrt()
+    return dist, idx
+
+
+def gather(values: Tensor, idx: Tensor) -> Tensor:
+    """Rows of ``values`` (N, C) at ``idx`` (M, k): (M, k, C)."""
+    return values[idx]
+
+
+def interpolate(query: Tensor, ref: Tensor, ref_values: Tensor, k: int = 3, eps: float = 1e-8) -> Tensor:
+    """Inverse-distance interpolation of ``ref_values`` (N, C) at ``ref`` (N, 3) to ``query`` (M, 3)
+    over the k nearest reference points: weights ``1 / (d + eps)`` normalised to sum 1. Returns (M, C)."""
+    k = min(k, ref.shape[0])
+    dist, idx = knn(query, ref, k)
+    w = 1.0 / (dist + eps)
+    w = w / w.sum(dim=1, keepdim=True)
+    return (w[..., None] * ref_values[idx]).sum(dim=1)

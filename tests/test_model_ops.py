@@ -1,0 +1,81 @@
+"""FPS, kNN and interpolation of dft_bench.model.ops against numpy references and hand cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from dft_bench.model.ops import farthest_point_sample, interpolate, knn  # noqa: E402
+
+
+def fps_reference(p: np.ndarray, m: int) -> np.ndarray:
+    """Plain numpy FPS: start at 0, take the point of largest distance to the chosen set."""
+    chosen = [0]
+    d = np.full(p.shape[0], np.inf)
+    for _ in range(1, m):
+        d = np.minimum(d, ((p - p[chosen[-1]]) ** 2).sum(1))
+        chosen.append(int(np.argmax(d)))
+    return np.array(chosen)
+
+
+def test_fps_hand_case_on_a_line() -> None:
+    xyz = torch.tensor([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [10, 0, 0], [5, 0, 0]])
+    # 0 -> farthest 10 (idx 3) -> farthest from {0, 10} is 5 (idx 4) -> then 2 (dist 2 to 0? 3 to 5: min 2) vs 1
+    assert farthest_point_sample(xyz, 4).tolist() == [0, 3, 4, 2]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fps_matches_numpy_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(500, 3)) * [20, 20, 1]
+    got = farthest_point_sample(torch.from_numpy(p), 64).numpy()
+    np.testing.assert_array_equal(got, fps_reference(p, 64))
+    assert len(set(got.tolist())) == 64
+
+
+def test_fps_fewer_points_than_asked_repeats_cyclically() -> None:
+    xyz = torch.tensor([[0.0, 0, 0], [3, 0, 0], [1, 0, 0]])
+    assert farthest_point_sample(xyz, 7).tolist() == [0, 1, 2, 0, 1, 2, 0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_knn_matches_numpy_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    ref = rng.uniform(-10, 10, size=(300, 3))
+    q = rng.uniform(-10, 10, size=(77, 3))
+    dist, idx = knn(torch.from_numpy(q), torch.from_numpy(ref), 8)
+    d = np.linalg.norm(q[:, None] - ref[None], axis=-1)
+    want = np.argsort(d, axis=1, kind="stable")[:, :8]
+    np.testing.assert_array_equal(idx.numpy(), want)
+    np.testing.assert_allclose(dist.numpy(), np.take_along_axis(d, want, 1), rtol=1e-9, atol=1e-9)
+
+
+def test_knn_chunks_agree_with_one_block(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dft_bench.model.ops as ops
+
+    rng = np.random.default_rng(3)
+    ref, q = torch.from_numpy(rng.normal(size=(200, 3))), torch.from_numpy(rng.normal(size=(90, 3)))
+    _, whole = knn(q, ref, 5)
+    monkeypatch.setattr(ops, "_KNN_CHUNK_ELEMENTS", 1000)  # 5 query rows a chunk
+    _, chunked = ops.knn(q, ref, 5)
+    assert torch.equal(whole, chunked)
+
+
+def test_knn_needs_k_points() -> None:
+    with pytest.raises(ValueError, match="at least k"):
+        knn(torch.zeros(2, 3), torch.zeros(2, 3), 3)
+
+
+def test_interpolate_hand_case() -> None:
+    ref = torch.tensor([[0.0, 0, 0], [2, 0, 0], [0, 4, 0]], dtype=torch.float64)
+    vals = torch.tensor([[1.0, 0, 0], [3, 0, 0], [0, 0, 9]], dtype=torch.float64)
+    q = torch.tensor([[1.0, 0, 0]], dtype=torch.float64)
+    # distances 1, 1, sqrt(17): weights 1, 1, 1/sqrt(17), normalised
+    w = np.array([1.0, 1.0, 1 / np.sqrt(17)])
+    w /= w.sum()
+    want = w @ vals.numpy()
+    np.testing.assert_allclose(interpolate(q, ref, vals, 3).numpy()[0], want, rtol=1e-6)
+    # a query on a reference point takes (almost exactly) its value
+    np.testing.assert_allclose(interpolate(ref[:1], ref, vals, 3).numpy()[0], [1, 0, 0], atol=1e-6)
