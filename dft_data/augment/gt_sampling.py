@@ -1,0 +1,273 @@
+"""The GT-sampling step: paste database objects into both frames of a pair, each with its own motion.
+
+For each sampled object: a box at t-1 (its original box, or that box rotated about the sensor's z axis,
+which keeps range and viewing angle), its bottom on the scene's ground, a rigid motion to t (random
+ranges per class, or a real consecutive-frame motion of a tracking database), and the box at t through
+the pair's ego motion, so "the same place" means the same place in the world. Candidates overlapping
+(rotated BEV intersection > 0) any box of either frame or an accepted candidate are dropped. Scene
+points inside pasted boxes are removed; pasted points of t-1 get the exact box-transformation flow
+``lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1) @ p``; pasted objects get fresh track ids, the same in
+both frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from dft_data.augment.config import GTSampling
+from dft_data.augment.occlusion import occlusion_keep
+from dft_data.augment.sample import AugmentedPair
+from dft_data.geometry import (
+    SE3,
+    bev_intersection,
+    box_poses,
+    points_in_boxes,
+    rot_z,
+    transform_boxes,
+    wrap_angle,
+)
+from dft_data.gtdb.database import BOX_COLUMNS, GTDatabase
+
+
+@numba.njit(cache=True)
+def _ground_z_kernel(
+    xyz: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    q: float,
+    min_points: int,
+) -> NDArray[np.float64]:
+    k = centres.shape[0]
+    n = xyz.shape[0]
+    out = np.full(k, np.nan)
+    buf = np.empty(n)
+    for j in range(k):
+        cx, cy, r2 = centres[j, 0], centres[j, 1], radii[j] * radii[j]
+        c = 0
+        for i in range(n):
+            dx = xyz[i, 0] - cx
+            dy = xyz[i, 1] - cy
+            if dx * dx + dy * dy <= r2:
+                buf[c] = xyz[i, 2]
+                c += 1
+        if c >= min_points and c > 0:
+            s = np.sort(buf[:c])
+            out[j] = s[int(q * (c - 1))]
+    return out
+
+
+def ground_heights(
+    points: NDArray[np.floating],
+    centres: NDArray[np.floating],
+    radii: NDArray[np.floating],
+    percentile: float = 10.0,
+    min_points: int = 20,
+) -> NDArray[np.float64]:
+    """Ground height (K,) under K places: the ``percentile`` (lower rank) of z of the points (N, >=3)
+    within ``radii`` (K,) of ``centres`` (K, 2) in BEV; NaN where fewer than ``min_points`` points."""
+    xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
+    c = np.ascontiguousarray(np.asarray(centres, dtype=np.float64).reshape(-1, 2))
+    r = np.ascontiguousarray(np.asarray(radii, dtype=np.float64).reshape(-1))
+    if len(c) == 0:
+        return np.zeros(0)
+    return _ground_z_kernel(xyz, c, r, float(percentile) / 100.0, int(min_points))
+
+
+def accept_greedy(
+    boxes1: NDArray[np.float64],
+    boxes2: NDArray[np.float64],
+    scene1: NDArray[np.float64],
+    scene2: NDArray[np.float64],
+) -> NDArray[np.int64]:
+    """Indices of the candidates kept, in order: candidate i (boxes (K, 7) at t-1 and t) is kept when its
+    boxes do not overlap (BEV intersection > 0) any scene box of the same frame (M1, 7) / (M2, 7) or
+    a candidate kept before it."""
+    k = len(boxes1)
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    ok = np.ones(k, dtype=bool)
+    if len(scene1):
+        ok &= ~(bev_intersection(boxes1, scene1) > 0).any(axis=1)
+    if len(scene2):
+        ok &= ~(bev_intersection(boxes2, scene2) > 0).any(axis=1)
+    clash = (bev_intersection(boxes1, boxes1) > 0) | (bev_intersection(boxes2, boxes2) > 0)
+    kept: list[int] = []
+    for i in np.flatnonzero(ok):
+        if not clash[i, kept].any():
+            kept.append(int(i))
+    return np.asarray(kept, dtype=np.int64)
+
+
+def _transform_local(
+    local: NDArray[np.float32], owner: NDArray[np.int64], poses: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Box-local points (P, >=3) of boxes ``owner`` (P,) into the lidar frame with ``poses`` (A, 4, 4)."""
+    r = poses[owner, :3, :3]
+    return np.einsum("pij,pj->pi", r, local[:, :3].astype(np.float64)) + poses[owner, :3, 3]
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """K sampled objects: database rows whose points go into frame t-1 / t, classes, source boxes (K, 7)
+    and motion (K, 4) ``dx dy dz dyaw`` in the t-1 box frame."""
+
+    entry1: NDArray[np.int64]
+    entry2: NDArray[np.int64]
+    classes: NDArray[np.str_]
+    boxes: NDArray[np.float64]
+    motion: NDArray[np.float64]
+
+
+class GTSampler:
+    """The GT-sampling step bound to its database: ``sampler(pair, rng) -> pair`` (the input pair is
+    never modified). Per-class pools of eligible objects are built once."""
+
+    def __init__(self, config: GTSampling, db: GTDatabase) -> None:
+        if config.motion == "database" and db.pairs is None:
+            raise ValueError("motion='database' needs a GT database built with --source tracking")
+        self.config = config
+        self.db = db
+        self._offset = db.objects["offset"].to_numpy(dtype=np.int64)
+        self._count = db.objects["num_points"].to_numpy(dtype=np.int64)
+        self._boxes = db.objects[list(BOX_COLUMNS)].to_numpy(dtype=np.float64)
+        self._pools: dict[str, NDArray[np.int64]] = {}
+        for cls, _ in config.groups:
+            rows = db.select(cls, config.min_points, config.difficulties)
+            if config.motion == "database":
+                assert db.pairs is not None
+                pairs = db.pairs
+                ok = np.isin(pairs["entry_tm1"].to_numpy(), rows) & (
+                    self._count[pairs["entry_t"].to_numpy()] >= config.min_points
+                )
+                rows = np.flatnonzero(ok).astype(np.int64)
+            self._pools[cls] = rows
+
+    def pool_size(self, cls: str) -> int:
+        """Eligible database objects (or pairs, for database motion) of class ``cls``."""
+        return len(self._pools.get(cls, ()))
+
+    def _draw(self, pair: AugmentedPair, rng: np.random.Generator) -> _Candidates:
+        cfg = self.config
+        picks: list[NDArray[np.int64]] = []
+        classes: list[str] = []
+        budget = cfg.max_objects
+        for cls, target in cfg.groups:
+            pool = self._pools[cls]
+            want = min(int(target) - int(np.count_nonzero(pair.classes1 == cls)), len(pool), budget)
+            if want <= 0:
+                continue
+            picks.append(pool[rng.choice(len(pool), size=want, replace=False)])
+            classes += [cls] * want
+            budget -= want
+        rows = np.concatenate(picks) if picks else np.zeros(0, dtype=np.int64)
+        k = len(rows)
+        if cfg.motion == "database":
+            assert self.db.pairs is not None
+            p = self.db.pairs
+            e1 = p["entry_tm1"].to_numpy(dtype=np.int64)[rows]
+            e2 = p["entry_t"].to_numpy(dtype=np.int64)[rows]
+            motion = p[["dx", "dy", "dz", "dyaw"]].to_numpy(dtype=np.float64)[rows]
+        else:
+            e1 = e2 = rows
+            ranges = np.array(
+                [
+                    [cfg.motion_for(c).forward_m, cfg.motion_for(c).lateral_m, cfg.motion_for(c).yaw_deg]
+                    for c in classes
+                ],
+                dtype=np.float64,
+            ).reshape(k, 3, 2)
+            lo, hi = ranges[..., 0], ranges[..., 1]
+            u = lo + rng.random((k, 3)) * (hi - lo)
+            motion = np.column_stack([u[:, 0], u[:, 1], np.zeros(k), np.deg2rad(u[:, 2])])
+        return _Candidates(e1, e2, np.asarray(classes, dtype=np.str_), self._boxes[e1].copy(), motion)
+
+    def __call__(self, pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
+        cfg = self.config
+        cand = self._draw(pair, rng)
+        k = len(cand.entry1)
+        b1 = cand.boxes
+        if cfg.placement == "azimuth":
+            lo, hi = np.deg2rad(cfg.azimuth_range_deg)
+            theta = rng.uniform(lo, hi, size=k)
+            b1[:, :3] = np.einsum("kij,kj->ki", rot_z(theta).reshape(k, 3, 3), b1[:, :3])
+            b1[:, 6] = wrap_angle(b1[:, 6] + theta)
+        if cfg.ground and k:
+            radii = 0.5 * np.hypot(b1[:, 3], b1[:, 4]) + cfg.ground_margin_m
+            g = ground_heights(pair.points1, b1[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points)
+            found = np.isfinite(g)
+            b1[found, 2] = g[found] + 0.5 * b1[found, 5]
+        moved = b1.copy()
+        step = np.einsum("kij,kj->ki", rot_z(b1[:, 6]).reshape(k, 3, 3), cand.motion[:, :3])
+        moved[:, :3] += step
+        moved[:, 6] = wrap_angle(b1[:, 6] + cand.motion[:, 3])
+        ego = pair.lidar_t_SE3_lidar_tm1 or SE3.identity()
+        b2 = transform_boxes(ego, moved) if k else moved
+        kept = accept_greedy(b1, b2, pair.boxes1, pair.boxes2)
+        if len(kept) == 0:
+            return pair
+        return self._paste(pair, cand, b1[kept], b2[kept], kept)
+
+    def _gather(self, entries: NDArray[np.int64]) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """Concatenated box-local points (P, 4) of database rows ``entries`` and their owner (P,)."""
+        counts = self._count[entries]
+        if counts.sum() == 0:
+            return np.zeros((0, 4), dtype=np.float32), np.zeros(0, dtype=np.int64)
+        owner = np.repeat(np.arange(len(entries)), counts)
+        starts = np.repeat(self._offset[entries] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+        idx = starts + np.arange(int(counts.sum()))
+        return np.asarray(self.db.all_points[idx], dtype=np.float32), owner
+
+    def _paste(
+        self,
+        pair: AugmentedPair,
+        cand: _Candidates,
+        b1: NDArray[np.float64],
+        b2: NDArray[np.float64],
+        kept: NDArray[np.int64],
+    ) -> AugmentedPair:
+        cfg = self.config
+        a = len(kept)
+        pose1, pose2 = box_poses(b1), box_poses(b2)
+        local1, own1 = self._gather(cand.entry1[kept])
+        local2, own2 = self._gather(cand.entry2[kept])
+        p1 = _transform_local(local1, own1, pose1)
+        p1_at_t = _transform_local(local1, own1, pose2)
+        p2 = _transform_local(local2, own2, pose2)
+
+        keep1 = points_in_boxes(pair.points1, b1) < 0
+        keep2 = points_in_boxes(pair.points2, b2) < 0
+        vis1 = np.ones(len(p1), dtype=bool)
+        vis2 = np.ones(len(p2), dtype=bool)
+        if cfg.occlusion:
+            args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
+            s1, vis1 = occlusion_keep(pair.points1[keep1, :3], p1, own1, *args)
+            s2, vis2 = occlusion_keep(pair.points2[keep2, :3], p2, own2, *args)
+            keep1[keep1] = s1
+            keep2[keep2] = s2
+
+        new1 = np.column_stack([p1[vis1], local1[vis1, 3]]).astype(np.float32)
+        new2 = np.column_stack([p2[vis2], local2[vis2, 3]]).astype(np.float32)
+        flow_new = (p1_at_t[vis1] - p1[vis1]).astype(np.float32)
+        ids = np.concatenate([pair.track_ids1, pair.track_ids2, [-1]])
+        fresh = int(ids.max()) + 1 + np.arange(a, dtype=np.int64)
+        classes = cand.classes[kept]
+        pasted1 = pair.pasted1 if pair.pasted1 is not None else np.zeros(len(pair.boxes1), dtype=bool)
+        pasted2 = pair.pasted2 if pair.pasted2 is not None else np.zeros(len(pair.boxes2), dtype=bool)
+        return pair.with_(
+            points1=np.concatenate([pair.points1[keep1], new1]),
+            points2=np.concatenate([pair.points2[keep2], new2]),
+            flow=np.concatenate([pair.flow[keep1], flow_new]),
+            valid=np.concatenate([pair.valid[keep1], np.ones(len(new1), dtype=bool)]),
+            boxes1=np.concatenate([pair.boxes1, b1]),
+            boxes2=np.concatenate([pair.boxes2, b2]),
+            track_ids1=np.concatenate([pair.track_ids1, fresh]),
+            track_ids2=np.concatenate([pair.track_ids2, fresh]),
+            classes1=np.concatenate([pair.classes1, classes]),
+            classes2=np.concatenate([pair.classes2, classes]),
+            pasted1=np.concatenate([pasted1, np.ones(a, dtype=bool)]),
+            pasted2=np.concatenate([pasted2, np.ones(a, dtype=bool)]),
+        )

@@ -1,0 +1,80 @@
+"""Occlusion-aware pasting through a spherical range image of the sensor.
+
+Points fall into cells of ``az_deg`` (azimuth) x ``el_deg`` (elevation) seen from the sensor origin.
+A pasted point is hidden when a scene point or a point of another pasted object in its cell is nearer
+by more than ``tolerance``; a scene point is hidden when a visible pasted point in its cell is nearer by
+more than ``tolerance``. Scene points never hide each other (the scan is already consistent).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def _cells(
+    xyz: NDArray[np.floating], az_deg: float, el_deg: float
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    p = np.asarray(xyz, dtype=np.float64)
+    rho = np.hypot(p[:, 0], p[:, 1])
+    az = np.arctan2(p[:, 1], p[:, 0]) + np.pi  # [0, 2 pi]
+    el = np.arctan2(p[:, 2], rho) + np.pi / 2  # [0, pi]
+    n_el = int(np.ceil(180.0 / el_deg)) + 1
+    col = np.floor(az / np.deg2rad(az_deg)).astype(np.int64)
+    row = np.floor(el / np.deg2rad(el_deg)).astype(np.int64)
+    return col * n_el + row, np.sqrt(rho**2 + p[:, 2] ** 2)
+
+
+def occlusion_keep(
+    scene_xyz: NDArray[np.floating],
+    pasted_xyz: NDArray[np.floating],
+    pasted_owner: NDArray[np.integer],
+    az_deg: float = 0.2,
+    el_deg: float = 0.45,
+    tolerance: float = 0.2,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, 3) and pasted points
+    (P, 3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame."""
+    n, m = len(scene_xyz), len(pasted_xyz)
+    keep_scene = np.ones(n, dtype=bool)
+    if m == 0:
+        return keep_scene, np.ones(0, dtype=bool)
+    owner = np.asarray(pasted_owner, dtype=np.int64)
+    kp, rp = _cells(pasted_xyz, az_deg, el_deg)
+    ks, rs = _cells(scene_xyz, az_deg, el_deg)
+    cells, cell_of_p = np.unique(kp, return_inverse=True)
+    u = len(cells)
+
+    # Nearest scene point per pasted cell.
+    pos = np.minimum(np.searchsorted(cells, ks), u - 1)
+    hit = cells[pos] == ks
+    scene_min = np.full(u, np.inf)
+    np.minimum.at(scene_min, pos[hit], rs[hit])
+
+    # Nearest point per (cell, owner), then per cell the best and second-best owner.
+    owners, owner_idx = np.unique(owner, return_inverse=True)
+    comb = cell_of_p * len(owners) + owner_idx
+    ucomb, comb_of_p = np.unique(comb, return_inverse=True)
+    comb_min = np.full(len(ucomb), np.inf)
+    np.minimum.at(comb_min, comb_of_p, rp)
+    comb_cell = ucomb // len(owners)
+    order = np.lexsort((comb_min, comb_cell))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = comb_cell[order][1:] != comb_cell[order][:-1]
+    best = np.full(u, np.inf)
+    best_comb = np.full(u, -1, dtype=np.int64)
+    best[comb_cell[order][first]] = comb_min[order][first]
+    best_comb[comb_cell[order][first]] = order[first]
+    second = np.full(u, np.inf)
+    is_second = np.zeros(len(order), dtype=bool)
+    is_second[1:] = first[:-1] & ~first[1:]
+    second[comb_cell[order][is_second]] = comb_min[order][is_second]
+
+    own_best = best_comb[cell_of_p] == comb_of_p
+    other = np.where(own_best, second[cell_of_p], best[cell_of_p])
+    keep_pasted = rp <= np.minimum(scene_min[cell_of_p], other) + tolerance
+    # Only visible pasted points hide the scene.
+    visible_min = np.full(u, np.inf)
+    np.minimum.at(visible_min, cell_of_p[keep_pasted], rp[keep_pasted])
+    keep_scene[hit] = rs[hit] <= visible_min[pos[hit]] + tolerance
+    return keep_scene, keep_pasted

@@ -1,0 +1,393 @@
+"""Augmentation steps on hand-made frame pairs and a hand-made GT database: each step on its own, the
+invariants of pasted pairs, global transforms, occlusion, config, determinism and file round trips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dft_data.augment import (
+    AugmentConfig,
+    AugmentedDataset,
+    AugmentedPair,
+    ClassMotion,
+    GTSampler,
+    GTSampling,
+    PairAugmentor,
+    RandomFlip,
+    RandomRotation,
+    RandomScaling,
+    flip_x,
+    ground_heights,
+    load_augmented,
+    occlusion_keep,
+    rotate_z,
+    scale,
+    write_augmented,
+)
+from dft_data.errors import DftInputError
+from dft_data.flow.labels import compute_flow
+from dft_data.geometry import SE3, bev_intersection, box_motion, box_poses, points_in_boxes, transform_boxes
+from dft_data.gtdb import GTDatabase, write_gtdb
+from dft_data.gtdb.database import BOX_COLUMNS
+
+EGO = SE3.from_yaw(0.01, [0.8, 0.05, 0.0])
+GROUND_Z = -1.73
+CLASS_SIZES = {"Car": (4.0, 1.7, 1.5), "Pedestrian": (0.8, 0.6, 1.75), "Cyclist": (1.8, 0.6, 1.7)}
+
+
+def _in_box(rng: np.random.Generator, box: np.ndarray, n: int) -> np.ndarray:
+    local = rng.uniform(-0.48, 0.48, (n, 3)) * box[3:6]
+    return np.column_stack([SE3.from_yaw(box[6], box[:3]).transform_from(local), rng.random(n)])
+
+
+def make_pair(seed: int = 0, ego: SE3 = EGO, ground_z: float = GROUND_Z) -> AugmentedPair:
+    """A pair with a flat ground grid, three moving scene objects and exact flow."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(-40, 40, 0.5), np.arange(-40, 40, 0.5)), -1).reshape(-1, 2)
+    ground = np.column_stack([g, np.full(len(g), ground_z), rng.random(len(g))])
+    boxes1 = np.array(
+        [
+            [10.0, 4.0, ground_z + 0.77, 4.0, 1.8, 1.5, 0.2],
+            [6.0, -3.0, ground_z + 0.92, 0.8, 0.6, 1.8, 1.0],
+            [20.0, -8.0, ground_z + 1.02, 5.0, 2.0, 2.0, -0.4],
+        ]
+    )  # 2 cm above the ground grid, so no ground point lies on a box face
+    moved = boxes1.copy()
+    moved[:, 0] += [1.2, 0.1, 0.0]
+    moved[:, 6] += [0.03, 0.2, 0.0]
+    boxes2 = transform_boxes(ego, moved)
+    ids = np.array([3, 7, 9])
+    classes = np.array(["Car", "Pedestrian", "Van"])
+    p1 = np.vstack([ground, *[_in_box(rng, b, 150) for b in boxes1]]).astype(np.float32)
+    g2 = ground.copy()
+    g2[:, :3] = ego.transform_from(ground[:, :3])
+    p2 = np.vstack([g2, *[_in_box(rng, b, 150) for b in boxes2]]).astype(np.float32)
+    fl = compute_flow(p1, boxes1, ids, boxes2, ids, ego, box_margin=0.0)
+    return AugmentedPair(p1, p2, boxes1, boxes2, ids, ids, classes, classes, fl.flow, fl.valid, ego)
+
+
+def make_db(path: Path, seed: int = 0, n: int = 60, with_pairs: bool = False) -> GTDatabase:
+    """A GT database of random Car / Pedestrian / Cyclist objects (uniform points in their boxes)."""
+    rng = np.random.default_rng(seed)
+    cls = rng.choice(list(CLASS_SIZES), n)
+    dims = np.array([CLASS_SIZES[c] for c in cls]) * rng.uniform(0.9, 1.1, (n, 3))
+    r, az = rng.uniform(5, 35, n), rng.uniform(-0.8, 0.8, n)
+    boxes = np.column_stack(
+        [r * np.cos(az), r * np.sin(az), GROUND_Z + dims[:, 2] / 2, dims, rng.uniform(-3, 3, n)]
+    )
+    counts = rng.integers(0, 300, n)
+    counts[:3] = [2, 4, 5]
+    pts = [
+        np.column_stack([rng.uniform(-0.5, 0.5, (k, 3)) * d, rng.random(k)])
+        for k, d in zip(counts, dims, strict=True)
+    ]
+    objects = pd.DataFrame(
+        {"class": cls, "difficulty": rng.integers(-1, 3, n).astype(np.int8), "num_points": counts}
+    )
+    objects["offset"] = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    objects["source"], objects["seq"], objects["frame"] = (
+        "tracking" if with_pairs else "object",
+        "0000",
+        np.arange(n),
+    )
+    objects["track_id"] = np.arange(n) // 2 if with_pairs else -1
+    for i, c in enumerate(BOX_COLUMNS):
+        objects[c] = boxes[:, i]
+    for c in ("truncated", "alpha", "x1", "y1", "x2", "y2"):
+        objects[c] = 0.0
+    objects["occluded"] = 0
+    pairs = None
+    if with_pairs:
+        e0 = np.arange(0, n, 2)
+        pairs = pd.DataFrame(
+            {
+                "seq": "0000",
+                "track_id": e0 // 2,
+                "frame_tm1": e0,
+                "frame_t": e0 + 1,
+                "entry_tm1": e0,
+                "entry_t": e0 + 1,
+                "dx": rng.uniform(-1, 1, len(e0)),
+                "dy": rng.uniform(-0.2, 0.2, len(e0)),
+                "dz": 0.0,
+                "dyaw": rng.uniform(-0.1, 0.1, len(e0)),
+                "ego_known": True,
+            }
+        )
+    write_gtdb(path, objects, np.vstack(pts).astype(np.float32), pairs, "test", path)
+    return GTDatabase.open(path)
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory: pytest.TempPathFactory) -> GTDatabase:
+    return make_db(tmp_path_factory.mktemp("db") / "db")
+
+
+@pytest.fixture(scope="module")
+def pair_db(tmp_path_factory: pytest.TempPathFactory) -> GTDatabase:
+    return make_db(tmp_path_factory.mktemp("pdb") / "db", seed=1, with_pairs=True)
+
+
+def assert_pair_invariants(pair: AugmentedPair, margin: float = 1e-3) -> None:
+    """No BEV overlap inside a frame; object points of frame 1 moved by their flow lie in their box at t;
+    that flow is the box transformation."""
+    for boxes in (pair.boxes1, pair.boxes2):
+        inter = bev_intersection(boxes, boxes)
+        np.fill_diagonal(inter, 0.0)
+        assert (inter <= 1e-9).all()
+    idx = points_in_boxes(pair.points1, pair.boxes1)
+    row_t = {int(t): j for j, t in enumerate(pair.track_ids2)}
+    for m in np.unique(idx[idx >= 0]):
+        j = row_t.get(int(pair.track_ids1[m]))
+        sel = (idx == m) & pair.valid
+        if j is None or not sel.any():
+            continue
+        p = pair.points1[sel, :3].astype(np.float64)
+        moved = p + pair.flow[sel]
+        assert (points_in_boxes(moved, pair.boxes2[j : j + 1], margin) == 0).all()
+        expect = box_motion(pair.boxes1[m], pair.boxes2[j]).transform_from(p)
+        np.testing.assert_allclose(moved, expect, atol=1e-3)
+
+
+def test_make_pair_is_consistent() -> None:
+    assert_pair_invariants(make_pair())
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    placement=st.sampled_from(["original", "azimuth"]),
+    occlusion=st.booleans(),
+)
+def test_gt_sampling_invariants(db: GTDatabase, seed: int, placement: str, occlusion: bool) -> None:
+    cfg = GTSampling(placement=placement, occlusion=occlusion)  # type: ignore[arg-type]
+    pair = make_pair(seed % 3)
+    out = GTSampler(cfg, db)(pair, np.random.default_rng(seed))
+    assert out.pasted1 is not None and out.pasted2 is not None
+    a = int(out.pasted1.sum())
+    assert a > 0 and int(out.pasted2.sum()) == a
+    np.testing.assert_array_equal(out.boxes1[: len(pair.boxes1)], pair.boxes1)
+    ids = out.track_ids1[out.pasted1]
+    np.testing.assert_array_equal(ids, out.track_ids2[out.pasted2])
+    assert (
+        len(np.unique(ids)) == a
+        and not np.isin(ids, pair.track_ids1).any()
+        and ids.min() > pair.track_ids1.max()
+    )
+    for c, target in cfg.groups:
+        present = int((pair.classes1 == c).sum())
+        assert int((out.classes1[out.pasted1] == c).sum()) <= max(target - present, 0)
+    assert_pair_invariants(out)
+    # Scene points inside pasted boxes are gone; the rest keep their order and flow; pasted points follow.
+    pb1, pb2 = out.boxes1[out.pasted1], out.boxes2[out.pasted2]
+    keep1 = points_in_boxes(pair.points1, pb1) < 0
+    n_keep = int(keep1.sum())
+    n_scene = int((points_in_boxes(out.points1, pb1) < 0).sum())
+    assert (points_in_boxes(out.points1[:n_scene], pb1) < 0).all()
+    assert (points_in_boxes(out.points1[n_scene:], pb1) >= 0).all()
+    assert out.valid[n_scene:].all()
+    if not occlusion:
+        assert n_scene == n_keep
+        np.testing.assert_array_equal(out.points1[:n_keep], pair.points1[keep1])
+        np.testing.assert_array_equal(out.flow[:n_keep], pair.flow[keep1])
+        counts = np.bincount(points_in_boxes(out.points1[n_keep:], pb1), minlength=a)
+        assert (counts >= cfg.min_points).all()
+        keep2 = points_in_boxes(pair.points2, pb2) < 0
+        np.testing.assert_array_equal(out.points2[: int(keep2.sum())], pair.points2[keep2])
+    else:
+        assert n_scene <= n_keep
+        rows = pair.points1[keep1].view(np.dtype((np.void, 16))).ravel()
+        assert np.isin(out.points1[:n_scene].view(np.dtype((np.void, 16))).ravel(), rows).all()
+
+
+def test_original_placement_and_zero_motion(db: GTDatabase) -> None:
+    still = tuple(ClassMotion(c, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)) for c in CLASS_SIZES)
+    cfg = GTSampling(placement="original", ground=False, motions=still)
+    pair = make_pair()
+    out = GTSampler(cfg, db)(pair, np.random.default_rng(5))
+    b1, b2 = out.boxes1[out.pasted1], out.boxes2[out.pasted2]
+    src = db.boxes()
+    for b in b1:
+        assert np.isclose(src, b, atol=1e-12).all(axis=1).any()
+    np.testing.assert_allclose(b2, transform_boxes(EGO, b1), atol=1e-12)
+
+
+def test_azimuth_keeps_range_and_viewing_angle(db: GTDatabase) -> None:
+    cfg = GTSampling(placement="azimuth", ground=False)
+    out = GTSampler(cfg, db)(make_pair(), np.random.default_rng(11))
+    src = db.boxes()
+    for b in out.boxes1[out.pasted1]:
+        k = int(np.argmin(np.abs(src[:, 3:6] - b[3:6]).sum(1)))
+        np.testing.assert_allclose(src[k, 3:6], b[3:6])
+        assert np.hypot(*b[:2]) == pytest.approx(np.hypot(*src[k, :2]), abs=1e-9)
+        view = np.angle(np.exp(1j * (b[6] - np.arctan2(b[1], b[0]))))
+        view_src = np.angle(np.exp(1j * (src[k, 6] - np.arctan2(src[k, 1], src[k, 0]))))
+        assert view == pytest.approx(view_src, abs=1e-9)
+
+
+def test_ground_height_from_scene(db: GTDatabase) -> None:
+    pair = make_pair(ground_z=-1.2)
+    out = GTSampler(GTSampling(ground=True, ground_min_points=5), db)(pair, np.random.default_rng(2))
+    b = out.boxes1[out.pasted1]
+    np.testing.assert_allclose(b[:, 2] - b[:, 5] / 2, -1.2, atol=1e-6)
+    pts = np.array([[0.0, 0.0, z] for z in np.linspace(-2.0, -1.0, 11)] + [[9.0, 9.0, 5.0]])
+    h = ground_heights(
+        pts, np.array([[0.0, 0.0], [9.0, 9.0], [30.0, 30.0]]), np.array([0.5, 0.5, 0.5]), 10.0, 1
+    )
+    assert h[0] == pytest.approx(-1.9) and h[1] == pytest.approx(5.0) and np.isnan(h[2])
+
+
+def test_filters_by_points_and_difficulty(db: GTDatabase) -> None:
+    cfg = GTSampling(min_points=5, difficulties=(0,))
+    s = GTSampler(cfg, db)
+    o = db.objects
+    for c in CLASS_SIZES:
+        want = int(((o["class"] == c) & (o["num_points"] >= 5) & (o["difficulty"] == 0)).sum())
+        assert s.pool_size(c) == want
+    assert s.pool_size("Tram") == 0
+
+
+def test_database_motion(pair_db: GTDatabase) -> None:
+    cfg = GTSampling(placement="original", ground=False, motion="database")
+    pair = make_pair()
+    out = GTSampler(cfg, pair_db)(pair, np.random.default_rng(4))
+    assert out.pasted1 is not None and out.pasted1.any()
+    src = pair_db.boxes()
+    p = pair_db.pairs
+    assert p is not None
+    for b1, b2 in zip(out.boxes1[out.pasted1], out.boxes2[out.pasted2], strict=True):
+        e = int(np.flatnonzero(np.isclose(src, b1, atol=1e-12).all(axis=1))[0])
+        r = p[p["entry_tm1"] == e].iloc[0]
+        moved = SE3.from_yaw(b1[6], b1[:3]).transform_from([r["dx"], r["dy"], r["dz"]])
+        expect = transform_boxes(EGO, np.r_[moved, b1[3:6], b1[6] + r["dyaw"]])[0]
+        np.testing.assert_allclose(b2[:6], expect[:6], atol=1e-9)
+        assert np.cos(b2[6] - expect[6]) == pytest.approx(1.0)
+    assert_pair_invariants(out)
+    with pytest.raises(ValueError, match="tracking"):
+        GTSampler(cfg, make_db(Path(str(pair_db.path) + "_plain")))
+
+
+def test_occlusion_hand_case() -> None:
+    scene = np.array([[10.0, 0.0, 0.0], [5.0, 5.0, 0.0], [20.0, 20.0, 0.0]])
+    pasted = np.array([[8.0, 0.0, 0.0], [10.0, 10.0, 0.0], [4.0, 0.0, 0.0], [30.0, 0.0, 0.0]])
+    owner = np.array([0, 0, 1, 1])
+    ks, kp = occlusion_keep(scene, pasted, owner, tolerance=0.1)
+    # Scene (10,0,0) is behind pasted (8,0,0); pasted (10,10,0) is behind scene (5,5,0); pasted (8,0,0)
+    # of object 0 is behind object 1's (4,0,0); (30,0,0) behind everything on the +x ray.
+    assert ks.tolist() == [False, True, True]
+    assert kp.tolist() == [False, False, True, False]
+    ks, kp = occlusion_keep(scene, pasted[:0], owner[:0])
+    assert ks.all() and kp.shape == (0,)
+
+
+def test_global_steps_hand_cases() -> None:
+    p = make_pair()
+    f = flip_x(p)
+    np.testing.assert_array_equal(f.points1[:, 1], -p.points1[:, 1])
+    np.testing.assert_array_equal(f.points1[:, [0, 2, 3]], p.points1[:, [0, 2, 3]])
+    np.testing.assert_allclose(f.boxes1[:, 6], -p.boxes1[:, 6])
+    np.testing.assert_array_equal(f.flow[:, 1], -p.flow[:, 1])
+    r = rotate_z(p, np.pi / 2)
+    np.testing.assert_allclose(r.points1[:, 0], -p.points1[:, 1], atol=1e-5)
+    np.testing.assert_allclose(r.points1[:, 1], p.points1[:, 0], atol=1e-5)
+    np.testing.assert_allclose(r.boxes1[:, 6], np.angle(np.exp(1j * (p.boxes1[:, 6] + np.pi / 2))))
+    s = scale(p, 2.0)
+    np.testing.assert_allclose(s.boxes2[:, :6], 2.0 * p.boxes2[:, :6])
+    np.testing.assert_allclose(s.flow, 2.0 * p.flow, rtol=1e-6)
+    assert s.lidar_t_SE3_lidar_tm1 is not None
+    np.testing.assert_allclose(s.lidar_t_SE3_lidar_tm1.translation, 2.0 * EGO.translation)
+    for q in (f, r, s):
+        assert_pair_invariants(q)
+        ego = q.lidar_t_SE3_lidar_tm1
+        assert ego is not None and np.linalg.det(ego.rotation) == pytest.approx(1.0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.booleans(), st.floats(-np.pi, np.pi), st.floats(0.8, 1.25))
+def test_global_composition_keeps_flow_exact(flip: bool, angle: float, factor: float) -> None:
+    p = make_pair(1)
+    q = scale(rotate_z(flip_x(p) if flip else p, angle), factor)
+    assert_pair_invariants(q)
+    # The flow's ego part maps as the conjugated ego motion.
+    bg = points_in_boxes(q.points1, q.boxes1) < 0
+    ego = q.lidar_t_SE3_lidar_tm1
+    assert ego is not None
+    moved = ego.transform_from(q.points1[bg, :3].astype(np.float64))
+    np.testing.assert_allclose(q.points1[bg, :3] + q.flow[bg], moved, atol=2e-4)
+
+
+def test_augmentor_deterministic_and_files(db: GTDatabase, tmp_path: Path) -> None:
+    aug = PairAugmentor(AugmentConfig(), db)
+    p = make_pair()
+    a = aug.augment(p, np.random.default_rng([7, 0]))
+    b = aug.augment(p, np.random.default_rng([7, 0]))
+    c = aug.augment(p, np.random.default_rng([7, 1]))
+    write_augmented(tmp_path / "a" / "000000.npz", a)
+    write_augmented(tmp_path / "b" / "000000.npz", b)
+    write_augmented(tmp_path / "a" / "000001.npz", c)
+    assert (tmp_path / "a" / "000000.npz").read_bytes() == (tmp_path / "b" / "000000.npz").read_bytes()
+    assert (tmp_path / "a" / "000000.npz").read_bytes() != (tmp_path / "a" / "000001.npz").read_bytes()
+    assert_pair_invariants(a)
+    back = load_augmented(tmp_path / "a" / "000000.npz")
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(getattr(back, k), v)
+    assert back.classes1.dtype.kind == "U"
+    ds = AugmentedDataset(tmp_path / "a")
+    assert len(ds) == 2 and len(ds[1].points1) == len(c.points1)
+    assert len(p.points1) == len(make_pair().points1)  # input untouched
+    np.testing.assert_array_equal(p.points1, make_pair().points1)
+
+
+def test_steps_switch_off(db: GTDatabase) -> None:
+    p = make_pair()
+    none = PairAugmentor(AugmentConfig(steps=()), None).augment(p, np.random.default_rng(0))
+    np.testing.assert_array_equal(none.points1, p.points1)
+    only_flip = PairAugmentor(AugmentConfig(steps=(RandomFlip(probability=1.0),))).augment(
+        p, np.random.default_rng(0)
+    )
+    np.testing.assert_array_equal(only_flip.points1, flip_x(p).points1)
+    with pytest.raises(ValueError, match="GT database"):
+        PairAugmentor(AugmentConfig(), None)
+
+
+def test_config_round_trip_and_validation() -> None:
+    cfg = AugmentConfig(
+        steps=(
+            GTSampling(
+                groups=(("Car", 5),),
+                placement="original",
+                occlusion=True,
+                motions=(ClassMotion("Car", (-1, 1), (0, 0), (-2, 2)),),
+            ),
+            RandomRotation((-10.0, 10.0)),
+            RandomScaling((0.9, 1.1)),
+            RandomFlip(0.25),
+        )
+    )
+    assert AugmentConfig.from_dict(cfg.to_dict()) == cfg
+    assert AugmentConfig.from_dict(AugmentConfig().to_dict()) == AugmentConfig()
+    for bad in ({"steps": [{"name": "cutmix"}]}, {"steps": [{"name": "random_flip", "p": 1}]}, {"step": []}):
+        with pytest.raises(ValueError):
+            AugmentConfig.from_dict(bad)
+    with pytest.raises(ValueError):
+        RandomFlip(1.5)
+    with pytest.raises(ValueError):
+        RandomScaling((1.1, 0.9))
+    with pytest.raises(ValueError):
+        GTSampling(placement="sky")  # type: ignore[arg-type]
+
+
+def test_load_bad_file(tmp_path: Path) -> None:
+    (tmp_path / "000000.npz").write_bytes(b"junk")
+    with pytest.raises(DftInputError, match="000000.npz"):
+        load_augmented(tmp_path / "000000.npz")
+    np.savez(tmp_path / "000001.npz", points1=np.zeros((2, 4), np.float32))
+    with pytest.raises(DftInputError, match="missing arrays"):
+        load_augmented(tmp_path / "000001.npz")
+    np.testing.assert_equal(box_poses(np.zeros((0, 7))).shape, (0, 4, 4))
