@@ -12,6 +12,8 @@ Object layout: ``ROOT/training/{velodyne,label_2,calib}/NNNNNN.*`` (or those fol
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -195,3 +197,221 @@ class ObjectRoot:
 
     def calib(self, frame: int) -> Calib:
         return read_calib(self.calib_path(frame))
+
+
+# --- validation -------------------------------------------------------------------------------------------
+
+#: Problem severities, worst first: a file that does not parse; parts that disagree; facts worth knowing.
+SEVERITIES = ("error", "mismatch", "note")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One finding of :func:`validate_tracking_root`, naming the file (and line) it is about."""
+
+    severity: str
+    path: Path
+    message: str
+    line: int | None = None
+
+    def where(self) -> str:
+        return f"{self.path}:{self.line}" if self.line is not None else str(self.path)
+
+
+@dataclass(frozen=True)
+class SequenceSummary:
+    """What one sequence holds; ``class_rows`` / ``class_tracks``: label rows and distinct tracks per type."""
+
+    seq: str
+    frames: int
+    scans: int
+    missing_scans: tuple[int, ...]
+    oxts_frames: int | None
+    has_calib: bool
+    label_rows: int
+    tracks: int
+    class_rows: dict[str, int] = field(default_factory=dict)
+    class_tracks: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RootReport:
+    """The summary and the problems of a tracking root."""
+
+    root: Path
+    base: Path
+    nested: bool
+    sequences: tuple[SequenceSummary, ...]
+    problems: tuple[Problem, ...]
+
+    def count(self, severity: str) -> int:
+        return sum(p.severity == severity for p in self.problems)
+
+    @property
+    def exit_code(self) -> int:
+        """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
+        return 2 if self.count("error") else 1 if self.count("mismatch") else 0
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "root": str(self.root),
+            "layout": "nested" if self.nested else "flat",
+            "sequences": [
+                {"seq": s.seq, "frames": s.frames, "scans": s.scans, "missing_scans": list(s.missing_scans),
+                 "oxts_frames": s.oxts_frames, "calib": s.has_calib, "label_rows": s.label_rows,
+                 "tracks": s.tracks, "class_rows": s.class_rows, "class_tracks": s.class_tracks}
+                for s in self.sequences
+            ],
+            "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
+                         for p in self.problems],
+            "counts": {sev: self.count(sev) for sev in SEVERITIES},
+        }
+
+
+def frame_ranges(frames: list[int] | tuple[int, ...]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out: list[str] = []
+    start = prev = None
+    for f in sorted(frames):
+        if prev is not None and f == prev + 1:
+            prev = f
+            continue
+        if start is not None:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+        start = prev = f
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return ", ".join(out)
+
+
+def _label_line_numbers(path: Path) -> list[int]:
+    """1-based file line of each label row (the DataFrame skips blank lines)."""
+    return [i for i, line in enumerate(path.read_text().splitlines(), start=1) if line.strip()]
+
+
+def _check_labels(path: Path, df: pd.DataFrame, problems: list[Problem]) -> None:
+    """Duplicated (frame, track) pairs, tracks that change type, objects without a track id."""
+    lines = _label_line_numbers(path)
+    objects = df["type"] != "DontCare"
+    no_id = np.flatnonzero(objects.to_numpy() & (df["track_id"].to_numpy() < 0))
+    if len(no_id):
+        problems.append(Problem("mismatch", path, f"{len(no_id)} object row(s) without a track id (id < 0)",
+                                lines[no_id[0]]))
+    tracked = df[objects & (df["track_id"] >= 0)]
+    dup = np.flatnonzero(tracked.duplicated(["frame", "track_id"]).to_numpy())
+    if len(dup):
+        row = tracked.iloc[dup[0]]
+        problems.append(Problem(
+            "mismatch", path,
+            f"track {row['track_id']} appears twice in frame {row['frame']} ({len(dup)} duplicate row(s))",
+            lines[tracked.index[dup[0]]],
+        ))
+    first_type = tracked.groupby("track_id")["type"].transform("first")
+    changed = np.flatnonzero((tracked["type"] != first_type).to_numpy())
+    if len(changed):
+        row = tracked.iloc[changed[0]]
+        problems.append(Problem(
+            "mismatch", path,
+            f"track {row['track_id']} changes type to {row['type']} (was {first_type.iloc[changed[0]]})",
+            lines[tracked.index[changed[0]]],
+        ))
+
+
+def _first_line_at_or_beyond(path: Path, df: pd.DataFrame, limit: int) -> tuple[int, int]:
+    """(line, frame) of the first label row whose frame is >= limit."""
+    i = int(np.argmax(df["frame"].to_numpy() >= limit))
+    return _label_line_numbers(path)[i], int(df["frame"].iloc[i])
+
+
+def _validate_sequence(root: TrackingRoot, seq: str, problems: list[Problem]) -> SequenceSummary:
+    labels: pd.DataFrame | None = None
+    oxts_frames: int | None = None
+    calib_ok = False
+    if root.has_calib(seq):
+        try:
+            root.calib(seq)
+            calib_ok = True
+        except DftInputError as e:
+            problems.append(Problem("error", e.path, e.message, e.line))
+    else:
+        problems.append(Problem("mismatch", root.calib_path(seq), "calibration missing"))
+    if root.has_labels(seq):
+        try:
+            labels = root.labels(seq)
+        except DftInputError as e:
+            problems.append(Problem("error", e.path, e.message, e.line))
+    if root.has_oxts(seq):
+        try:
+            oxts_frames = len(root.oxts(seq))
+        except DftInputError as e:
+            problems.append(Problem("error", e.path, e.message, e.line))
+    scans = root.scan_frames(seq)
+    for f in scans:
+        path = root.velodyne_path(seq, f)
+        size = path.stat().st_size
+        if size % 16:
+            problems.append(Problem("error", path, f"size {size} bytes is not a multiple of 16"))
+
+    label_frames = int(labels["frame"].max()) + 1 if labels is not None and len(labels) else 0
+    frames = max(oxts_frames or 0, label_frames, scans[-1] + 1 if scans else 0)
+    missing: tuple[int, ...] = ()
+    if root.has_scans(seq):
+        have = set(scans)
+        missing = tuple(f for f in range(frames) if f not in have)
+        if not scans:
+            problems.append(Problem("mismatch", root.velodyne_dir(seq), "velodyne folder holds no scans"))
+        elif missing:
+            problems.append(Problem("note", root.velodyne_dir(seq),
+                                    f"{len(missing)} frame(s) without a scan: {frame_ranges(missing)}"))
+    if labels is not None and len(labels):
+        lpath = root.label_path(seq)
+        _check_labels(lpath, labels, problems)
+        if scans and label_frames > scans[-1] + 1:
+            line, f = _first_line_at_or_beyond(lpath, labels, scans[-1] + 1)
+            msg = f"label frame {f} beyond the last scan {scans[-1]}"
+            problems.append(Problem("mismatch", lpath, msg, line))
+        if oxts_frames is not None and label_frames > oxts_frames:
+            line, f = _first_line_at_or_beyond(lpath, labels, oxts_frames)
+            msg = f"label frame {f} beyond the {oxts_frames} oxts lines"
+            problems.append(Problem("mismatch", lpath, msg, line))
+    if oxts_frames is not None and scans and scans[-1] >= oxts_frames:
+        problems.append(Problem("mismatch", root.oxts_path(seq),
+                                f"{oxts_frames} oxts lines but scans up to frame {scans[-1]}"))
+    class_rows: dict[str, int] = {}
+    class_tracks: dict[str, int] = {}
+    tracks = 0
+    if labels is not None:
+        class_rows = {str(k): int(v) for k, v in labels["type"].value_counts().sort_index().items()}
+        tracked = labels[(labels["type"] != "DontCare") & (labels["track_id"] >= 0)]
+        class_tracks = {str(k): int(v) for k, v in tracked.groupby("type")["track_id"].nunique().items()}
+        tracks = int(tracked["track_id"].nunique())
+    return SequenceSummary(
+        seq=seq, frames=frames, scans=len(scans), missing_scans=missing, oxts_frames=oxts_frames,
+        has_calib=calib_ok, label_rows=0 if labels is None else len(labels), tracks=tracks,
+        class_rows=class_rows, class_tracks=class_tracks,
+    )
+
+
+def validate_tracking_root(
+    root: TrackingRoot, on_sequence: Callable[[str], None] | None = None
+) -> RootReport:
+    """Check every sequence of a root: malformed files (errors), parts that disagree (mismatches: a label
+    frame beyond the scans or the oxts, a missing calibration, a track twice in a frame or changing type)
+    and missing scans (notes). ``on_sequence`` is called after each sequence (for a progress bar)."""
+    problems: list[Problem] = []
+    for part, digits, suffix in (("label_02", 4, ".txt"), ("calib", 4, ".txt"), ("oxts", 4, ".txt")):
+        folder = root.base / part
+        if folder.is_dir():
+            good = set(_numbered(folder, digits, suffix))
+            for e in sorted(folder.iterdir()):
+                if e.suffix == suffix and e.stem not in good:
+                    problems.append(Problem("note", e, "ignored: not a 4-digit sequence name"))
+    summaries = []
+    for seq in root.sequences():
+        summaries.append(_validate_sequence(root, seq, problems))
+        if on_sequence is not None:
+            on_sequence(seq)
+    if not summaries:
+        problems.append(Problem("mismatch", root.base, "no sequences found"))
+    return RootReport(root=root.path, base=root.base, nested=root.nested, sequences=tuple(summaries),
+                      problems=tuple(problems))
