@@ -116,8 +116,7 @@ def test_ab3dmot_learns_the_velocity() -> None:
     traj = _straight(30, 0.0, 0.0, 1.2, -0.5)
     trk = AB3DMOT()
     _run(trk, _scene([traj]))
-    st = trk._state["Car"]
-    np.testing.assert_allclose(st.x[0, 7:9], [1.2, -0.5], atol=0.02)
+    np.testing.assert_allclose(trk.tracks.x[0, 7:9], [1.2, -0.5], atol=0.02)
 
 
 @pytest.mark.parametrize("name", ["ab3dmot", "detflowtrack+oracle", "detflowtrack+icp"])
@@ -204,7 +203,7 @@ def test_ab3dmot_heading_flip_does_not_spin_the_box() -> None:
         assert min(d, np.pi - d) < 0.05
     trk = AB3DMOT()
     _run(trk, _scene([traj], flipped={(0, 8)}))
-    np.testing.assert_allclose(trk._state["Car"].x[0, 7:9], [1.0, 0.3], atol=0.05)
+    np.testing.assert_allclose(trk.tracks.x[0, 7:9], [1.0, 0.3], atol=0.05)
 
 
 def test_orientation_correction_hand_cases() -> None:
@@ -237,7 +236,7 @@ def test_ego_compensation_keeps_a_static_car_static() -> None:
         ego = SE3.from_yaw(0.0, [-1.0, 0.0, 0.0])
         dets = Detections(_box(20.0 - f, 5.0, 0.3)[None], [0.9], ["Car"])
         trk.step(FrameInput(f, dets, None, ego if f else None))
-    np.testing.assert_allclose(trk._state["Car"].x[0, 7:10], 0.0, atol=1e-9)
+    np.testing.assert_allclose(trk.tracks.x[0, 7:10], 0.0, atol=1e-9)
     x = np.zeros((1, 10))
     x[0, :4] = [1.0, 0.0, 0.0, 0.0]
     x[0, 7] = 1.0

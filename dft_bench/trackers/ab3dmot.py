@@ -18,12 +18,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_bench.trackers.common import (
-    Detections,
     FrameInput,
     IdCounter,
     TrackOutput,
     associate,
-    concat_outputs,
 )
 from dft_data.geometry import SE3, giou_3d, iou_3d, wrap_angle
 
@@ -150,85 +148,122 @@ def similarity(
 
 
 @dataclass
-class _ClassState:
-    """The live tracks of one class: states (T, 10), covariances (T, 10, 10), ids, update counts,
-    frames since the last update, and the score of the last matched detection."""
+class _Tracks:
+    """The live tracks: states (T, 10), covariances (T, 10, 10), ids, class index into the config's
+    classes, update counts, frames since the last update, and the score of the last matched detection."""
 
     x: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, STATE_DIM)))
     p: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, STATE_DIM, STATE_DIM)))
     ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    cls: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     hits: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     since_update: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     scores: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     def keep(self, mask: NDArray[np.bool_]) -> None:
-        self.x, self.p, self.ids = self.x[mask], self.p[mask], self.ids[mask]
+        self.x, self.p, self.ids, self.cls = self.x[mask], self.p[mask], self.ids[mask], self.cls[mask]
         self.hits, self.since_update = self.hits[mask], self.since_update[mask]
         self.scores = self.scores[mask]
 
+    def add(
+        self, z: NDArray[np.float64], ids: NDArray[np.int64], cls: NDArray[np.int64], scores: NDArray
+    ) -> None:
+        """New tracks from measurements (B, 7), at rest, with the initial covariance."""
+        n = len(z)
+        nx = np.zeros((n, STATE_DIM))
+        nx[:, :MEAS_DIM] = z
+        self.x = np.concatenate([self.x, nx])
+        self.p = np.concatenate([self.p, np.broadcast_to(_P0, (n, STATE_DIM, STATE_DIM))])
+        self.ids = np.concatenate([self.ids, ids])
+        self.cls = np.concatenate([self.cls, cls])
+        self.hits = np.concatenate([self.hits, np.ones(n, dtype=np.int64)])
+        self.since_update = np.concatenate([self.since_update, np.zeros(n, dtype=np.int64)])
+        self.scores = np.concatenate([self.scores, scores])
+
 
 class AB3DMOT:
-    """Online AB3DMOT: call :meth:`step` once per frame, in order."""
+    """Online AB3DMOT: call :meth:`step` once per frame, in order.
+
+    The Kalman filter runs on all tracks at once; association is per class (its metric, threshold and
+    matching method) on blocks of one similarity matrix per metric.
+    """
 
     name = "ab3dmot"
 
     def __init__(self, config: AB3DMOTConfig | None = None) -> None:
         self.config = config or AB3DMOTConfig()
+        self._names = np.array(list(self.config.classes), dtype=np.str_)
+        cfgs = list(self.config.classes.values())
+        self._cfgs = cfgs
+        self._min_hits = np.array([c.min_hits for c in cfgs], dtype=np.int64)
+        self._max_age = np.array([c.max_age for c in cfgs], dtype=np.int64)
         self._ids = IdCounter()
-        self._state = {c: _ClassState() for c in self.config.classes}
+        self.tracks = _Tracks()
         self._frames = 0
 
     def step(self, frame: FrameInput) -> TrackOutput:
         """Advance by one frame; returns the tracks reported at this frame."""
         self._frames += 1
         dets = frame.detections
-        dets = dets.select(dets.scores >= self.config.min_score)
-        outputs = []
-        for cls, cfg in self.config.classes.items():
-            st = self._state[cls]
-            mine = dets.select(dets.classes == cls) if len(dets) else dets
-            if len(st.ids) == 0 and len(mine) == 0:
-                continue
-            outputs.append(self._step_class(st, cfg, cls, mine, frame.lidar_t_SE3_lidar_tm1))
-        return concat_outputs(outputs)
-
-    def _step_class(
-        self, st: _ClassState, cfg: AB3DMOTClassConfig, cls: str, dets: Detections, ego: SE3 | None
-    ) -> TrackOutput:
-        if len(st.ids):
-            if ego is not None:
-                st.x, st.p = ego_compensate(st.x, st.p, ego)
-            st.x, st.p = kalman_predict(st.x, st.p)
-            st.since_update += 1
+        det_cls = _class_index(self._names, dets.classes)
+        keep = (det_cls >= 0) & (dets.scores >= self.config.min_score)
+        dets, det_cls = dets.select(keep), det_cls[keep]
+        trk = self.tracks
+        if len(trk.ids):
+            if frame.lidar_t_SE3_lidar_tm1 is not None:
+                trk.x, trk.p = ego_compensate(trk.x, trk.p, frame.lidar_t_SE3_lidar_tm1)
+            trk.x, trk.p = kalman_predict(trk.x, trk.p)
+            trk.since_update += 1
         z = boxes_to_measurements(dets.boxes)
-        if len(st.ids) and len(dets):
-            sim = similarity(cfg.metric, states_to_boxes(st.x), dets.boxes)
-            thr = -cfg.threshold if cfg.metric == "dist" else cfg.threshold
-            m = associate(sim, thr, cfg.method)
-            ti, di = m.matches[:, 0], m.matches[:, 1]
+        born = np.arange(len(dets))
+        if len(trk.ids) and len(dets):
+            ti, di = self._associate(states_to_boxes(trk.x), trk.cls, dets.boxes, det_cls)
             if len(ti):
-                st.x[ti], st.p[ti] = kalman_update(st.x[ti], st.p[ti], z[di])
-                st.hits[ti] += 1
-                st.since_update[ti] = 0
-                st.scores[ti] = dets.scores[di]
-            born = m.unmatched_detections
-        else:
-            born = np.arange(len(dets))
+                trk.x[ti], trk.p[ti] = kalman_update(trk.x[ti], trk.p[ti], z[di])
+                trk.hits[ti] += 1
+                trk.since_update[ti] = 0
+                trk.scores[ti] = dets.scores[di]
+                born = np.setdiff1d(born, di)
         if len(born):
-            nx = np.zeros((len(born), STATE_DIM))
-            nx[:, :MEAS_DIM] = z[born]
-            st.x = np.concatenate([st.x, nx])
-            st.p = np.concatenate([st.p, np.broadcast_to(_P0, (len(born), STATE_DIM, STATE_DIM))])
-            st.ids = np.concatenate([st.ids, self._ids.take(len(born))])
-            st.hits = np.concatenate([st.hits, np.ones(len(born), dtype=np.int64)])
-            st.since_update = np.concatenate([st.since_update, np.zeros(len(born), dtype=np.int64)])
-            st.scores = np.concatenate([st.scores, dets.scores[born]])
-        report = (st.since_update == 0) & ((st.hits >= cfg.min_hits) | (self._frames <= cfg.min_hits))
-        out = TrackOutput(
-            states_to_boxes(st.x[report]),
-            st.ids[report].copy(),
-            np.full(int(report.sum()), cls, dtype=np.str_),
-            st.scores[report].copy(),
+            trk.add(z[born], self._ids.take(len(born)), det_cls[born], dets.scores[born])
+        report = (trk.since_update == 0) & (
+            (trk.hits >= self._min_hits[trk.cls]) | (self._frames <= self._min_hits[trk.cls])
         )
-        st.keep(st.since_update < cfg.max_age)
+        out = TrackOutput(
+            states_to_boxes(trk.x[report]), trk.ids[report], self._names[trk.cls[report]], trk.scores[report]
+        )
+        trk.keep(trk.since_update < self._max_age[trk.cls])
         return out
+
+    def _associate(
+        self,
+        track_boxes: NDArray[np.float64],
+        track_cls: NDArray[np.int64],
+        det_boxes: NDArray[np.float64],
+        det_cls: NDArray[np.int64],
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Matched (track indices, detection indices), class by class."""
+        sims: dict[str, NDArray[np.float64]] = {}
+        tis, dis = [], []
+        for k, cfg in enumerate(self._cfgs):
+            rows = np.nonzero(track_cls == k)[0]
+            cols = np.nonzero(det_cls == k)[0]
+            if len(rows) == 0 or len(cols) == 0:
+                continue
+            if cfg.metric not in sims:
+                sims[cfg.metric] = similarity(cfg.metric, track_boxes, det_boxes)
+            thr = -cfg.threshold if cfg.metric == "dist" else cfg.threshold
+            m = associate(sims[cfg.metric][np.ix_(rows, cols)], thr, cfg.method)
+            tis.append(rows[m.matches[:, 0]])
+            dis.append(cols[m.matches[:, 1]])
+        if not tis:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+        return np.concatenate(tis), np.concatenate(dis)
+
+
+def _class_index(names: NDArray[np.str_], classes: NDArray[np.str_]) -> NDArray[np.int64]:
+    """Index (M,) of each class name in ``names``, -1 for classes not tracked."""
+    out = np.full(len(classes), -1, dtype=np.int64)
+    for k, name in enumerate(names):
+        out[classes == name] = k
+    return out

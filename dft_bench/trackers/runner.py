@@ -1,0 +1,209 @@
+"""Running a bundled tracker over a KITTI tracking root: detections in, TrackEval layout out
+(``OUT/<key>/data/SSSS.txt``, KITTI result format, 18 columns), with tracking time measured around the
+tracker's per-frame step only (reading scans, labels and files is excluded)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+
+from dft_bench.detections.sources import load_sequence_detections
+from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTConfig
+from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput
+from dft_bench.trackers.detflowtrack import DetFlowTrackTracker
+from dft_bench.trackers.flow_sources import FLOW_SOURCES, FlowSource, make_flow_source
+from dft_bench.trackers.flow_tracker import FlowTrackerConfig
+from dft_bench.trackers.translation import TranslationTracker
+from dft_data.errors import DftInputError
+from dft_data.kitti import TrackingRoot, ego_motion, labels_to_lidar_boxes, lidar_boxes_to_labels
+from dft_data.kitti.labels import write_tracking_labels
+
+TRACKERS = ("ab3dmot", "translation", "detflowtrack")
+FLOW_TRACKERS = ("translation", "detflowtrack")
+
+
+class Tracker(Protocol):
+    name: str
+
+    def step(self, frame: FrameInput) -> TrackOutput: ...
+
+
+@dataclass(frozen=True)
+class TrackerSpec:
+    """A tracker by name, its flow source (flow-based trackers only) and the detection score threshold."""
+
+    name: str
+    flow: str | None = None
+    min_score: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.name not in TRACKERS:
+            raise ValueError(f"unknown tracker {self.name!r} ({', '.join(TRACKERS)})")
+        if self.name in FLOW_TRACKERS and self.flow not in FLOW_SOURCES:
+            raise ValueError(f"tracker {self.name} needs a flow source ({', '.join(FLOW_SOURCES)})")
+        if self.name not in FLOW_TRACKERS and self.flow is not None:
+            raise ValueError(f"tracker {self.name} takes no flow source")
+
+    @property
+    def key(self) -> str:
+        """The results key: ``ab3dmot`` or ``<tracker>+<flow>`` (SPEC)."""
+        return self.name if self.flow is None else f"{self.name}+{self.flow}"
+
+
+def make_tracker(spec: TrackerSpec, flow_source: FlowSource | None = None) -> Tracker:
+    """A fresh tracker for one sequence (``flow_source`` overrides the one named in the spec)."""
+    if spec.name == "ab3dmot":
+        return AB3DMOT(AB3DMOTConfig(min_score=spec.min_score))
+    source = flow_source or make_flow_source(str(spec.flow))
+    cfg = FlowTrackerConfig(min_score=spec.min_score)
+    if spec.name == "translation":
+        return TranslationTracker(source, cfg)
+    return DetFlowTrackTracker(source, cfg)
+
+
+def parse_tracker_key(key: str, min_score: float = 0.0) -> TrackerSpec:
+    """``detflowtrack+icp`` -> TrackerSpec("detflowtrack", "icp")."""
+    name, _, flow = key.partition("+")
+    return TrackerSpec(name, flow or None, min_score)
+
+
+@dataclass(frozen=True)
+class SequenceRun:
+    """Tracker outputs of one sequence as KITTI result rows, and the tracking time (s) over its frames."""
+
+    rows: pd.DataFrame
+    frames: int
+    seconds: float
+
+
+def sequence_inputs(
+    root: TrackingRoot,
+    seq: str,
+    detections: dict[int, Detections],
+    points: bool,
+    gt: bool,
+) -> Callable[[int], FrameInput]:
+    """A function frame -> FrameInput for one sequence: detections, ego motion from the poses when the
+    root has oxts, the scan (when ``points`` and the frame has one) and labelled boxes (when ``gt``)."""
+    poses = root.lidar_poses(seq)
+    scans = set(root.scan_frames(seq)) if points and root.has_scans(seq) else set()
+    gt_by_frame: dict[int, GroundTruth] = {}
+    if gt:
+        lab = root.labels(seq)
+        lab = lab[lab["track_id"] >= 0].reset_index(drop=True)
+        if len(lab):
+            boxes = labels_to_lidar_boxes(lab, root.calib(seq))
+            frames = lab["frame"].to_numpy(np.int64)
+            ids = lab["track_id"].to_numpy(np.int64)
+            for f in np.unique(frames):
+                sel = frames == f
+                gt_by_frame[int(f)] = GroundTruth(boxes[sel], ids[sel])
+    empty_gt = GroundTruth(np.zeros((0, 7)), np.zeros(0, dtype=np.int64))
+
+    def frame_input(frame: int) -> FrameInput:
+        ego = None
+        if poses is not None and 0 < frame < len(poses):
+            ego = ego_motion(poses, frame - 1, frame)
+        return FrameInput(
+            frame=frame,
+            detections=detections.get(frame, Detections.empty()),
+            points=root.read_scan(seq, frame) if frame in scans else None,
+            lidar_t_SE3_lidar_tm1=ego,
+            gt=gt_by_frame.get(frame, empty_gt) if gt else None,
+        )
+
+    return frame_input
+
+
+def track_sequence(
+    root: TrackingRoot,
+    seq: str,
+    detections: dict[int, Detections],
+    tracker: Tracker,
+    needs_points: bool,
+    needs_gt: bool,
+    on_frame: Callable[[], None] | None = None,
+) -> SequenceRun:
+    """Run ``tracker`` over every frame of ``seq`` in order; outputs become label rows (camera frame)."""
+    calib = root.calib(seq)
+    make_input = sequence_inputs(root, seq, detections, needs_points, needs_gt)
+    n = root.num_frames(seq)
+    seconds = 0.0
+    parts = []
+    for frame in range(n):
+        fin = make_input(frame)
+        t0 = time.perf_counter()
+        out = tracker.step(fin)
+        seconds += time.perf_counter() - t0
+        if len(out):
+            parts.append(
+                lidar_boxes_to_labels(
+                    out.boxes, calib, out.classes, track_ids=out.track_ids, frames=frame, scores=out.scores
+                )
+            )
+        if on_frame is not None:
+            on_frame()
+    rows = (
+        pd.concat(parts, ignore_index=True)
+        if parts
+        else lidar_boxes_to_labels(np.zeros((0, 7)), calib, [], scores=np.zeros(0))
+    )
+    return SequenceRun(rows, n, seconds)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Where the outputs went, frames tracked and tracking seconds (excluding I/O)."""
+
+    key: str
+    out_dir: Path
+    frames: int
+    seconds: float
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def run_tracker(
+    root: TrackingRoot,
+    dets_dir: str | Path,
+    out: str | Path,
+    spec: TrackerSpec,
+    sequences: Sequence[str],
+    flow_source: FlowSource | None = None,
+    progress: Any | None = None,
+) -> RunSummary:
+    """Track every sequence and write ``OUT/<key>/data/SSSS.txt``; ``progress`` is an optional
+    (rich Progress, task id) pair advanced once per frame."""
+    out_dir = Path(out) / spec.key / "data"
+    frames = 0
+    seconds = 0.0
+    source = None
+    if spec.name in FLOW_TRACKERS:
+        source = flow_source or make_flow_source(str(spec.flow))
+    for seq in sequences:
+        if not root.has_calib(seq):
+            raise DftInputError(root.calib_path(seq), "calibration missing")
+        dets = load_sequence_detections(dets_dir, seq, root.calib(seq))
+        tracker = make_tracker(spec, source)
+        needs_points = source is not None
+        needs_gt = bool(source is not None and source.needs_gt)
+        if needs_gt and not root.has_labels(seq):
+            raise DftInputError(root.label_path(seq), "the oracle flow source needs the ground-truth labels")
+
+        def advance() -> None:
+            if progress is not None:
+                progress[0].advance(progress[1])
+
+        run = track_sequence(root, seq, dets, tracker, needs_points, needs_gt, advance)
+        write_tracking_labels(out_dir / f"{seq}.txt", run.rows)
+        frames += run.frames
+        seconds += run.seconds
+    return RunSummary(spec.key, out_dir.parent, frames, seconds)
