@@ -1,0 +1,314 @@
+"""Actors of a synthetic sequence: the ego vehicle, moving cars, parked cars, pedestrians and cyclists.
+
+Every actor is rigid and rotates about z only: its pose is ``world_SE3_box`` (F, 4, 4) with the box's
+gravity centre on the ground height plus half its height, so the box-transformation label between two
+frames is exact. Actors never overlap each other, the ego or the static props (checked in BEV).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dft_data.geometry import bev_iou, rot_z
+from dft_data.synth.config import SynthConfig
+from dft_data.synth.paths import Driving, Path, drive, grid_route, route_path, with_stops
+from dft_data.synth.scene import (
+    CYCLE_OFFSET,
+    JUNCTION_CLEAR,
+    LANE_OFFSET,
+    PARKING_OFFSET,
+    Ground,
+)
+from dft_data.synth.shapes import Mesh, object_mesh
+
+EGO_DIMS = (4.5, 1.8, 1.6)
+_MARGIN = 0.25  # clearance (m) kept between actors' boxes
+
+
+@dataclass(frozen=True)
+class Agent:
+    """One labelled actor. ``world_SE3_box`` (F, 4, 4); ``present`` (F,) bool (False: not in the world);
+    ``mesh`` in the box frame; ``reflectance`` its surface's base reflectance."""
+
+    track_id: int
+    kind: str
+    dims: tuple[float, float, float]  # l, w, h
+    world_SE3_box: NDArray[np.float64]
+    present: NDArray[np.bool_]
+    mesh: Mesh
+    reflectance: float
+
+    def world_boxes(self) -> NDArray[np.float64]:
+        """Boxes (F, 7) in the world frame (yaw from the rotation)."""
+        p = self.world_SE3_box
+        yaw = np.arctan2(p[:, 1, 0], p[:, 0, 0])
+        f = len(p)
+        return np.column_stack([p[:, :3, 3], np.tile(self.dims, (f, 1)), yaw])
+
+
+def poses_from_path(
+    xy: NDArray[np.float64], heading: NDArray[np.float64], z: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``world_SE3_box`` (F, 4, 4) of positions (F, 2), headings (F,) and heights (F,)."""
+    m = np.tile(np.eye(4), (len(xy), 1, 1))
+    m[:, :3, :3] = rot_z(heading)
+    m[:, :2, 3] = xy
+    m[:, 2, 3] = z
+    return m
+
+
+def _boxes(
+    xy: NDArray, heading: NDArray, z: NDArray, dims: tuple[float, float, float]
+) -> NDArray[np.float64]:
+    f = len(xy)
+    return np.column_stack([xy, z, np.tile(dims, (f, 1)), heading])
+
+
+class Occupancy:
+    """BEV boxes already taken: per-frame actor boxes and static footprints."""
+
+    def __init__(self, n_frames: int, static: NDArray[np.float64]) -> None:
+        self.dynamic: list[NDArray[np.float64]] = []  # each (F, 7)
+        self.static = static[static[:, 3] > 0] if len(static) else np.zeros((0, 7))
+        self.n_frames = n_frames
+
+    def conflicts(self, boxes: NDArray[np.float64]) -> bool:
+        """Whether boxes (F, 7) of a candidate come within the margin of anything taken."""
+        grown = boxes.copy()
+        grown[:, 3:5] += 2 * _MARGIN
+        r = 0.5 * np.hypot(grown[:, 3], grown[:, 4])
+        if len(self.static):
+            sr = 0.5 * np.hypot(self.static[:, 3], self.static[:, 4])
+            d = np.linalg.norm(grown[:, None, :2] - self.static[None, :, :2], axis=-1)
+            near = np.nonzero((d < r[:, None] + sr[None]).any(axis=0))[0]
+            if len(near) and (bev_iou(grown, self.static[near]) > 0).any():
+                return True
+        if self.dynamic:
+            a = np.stack(self.dynamic)  # (K, F, 7)
+            ar = 0.5 * np.hypot(a[..., 3], a[..., 4])
+            d = np.linalg.norm(a[..., :2] - grown[None, :, :2], axis=-1)
+            k_idx, f_idx = np.nonzero(d < ar + r[None])
+            for lo in range(0, len(k_idx), 256):
+                kk, ff = k_idx[lo : lo + 256], f_idx[lo : lo + 256]
+                iou = bev_iou(grown[ff], a[kk, ff])
+                if (np.diagonal(iou) > 0).any():
+                    return True
+        return False
+
+    def add(self, boxes: NDArray[np.float64]) -> None:
+        self.dynamic.append(boxes)
+
+
+@dataclass(frozen=True)
+class EgoDrive:
+    """The ego's planar drive: lidar positions (F, 2) and headings (F,) in the world, its route nodes, and
+    once the ground is known, ``world_SE3_lidar`` (F, 4, 4) and the ego vehicle's boxes (F, 7)."""
+
+    xy: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    nodes: list[tuple[int, int]]
+    world_SE3_lidar: NDArray[np.float64] | None = None
+    boxes: NDArray[np.float64] | None = None
+
+    def on_ground(self, ground: Ground, mount_height: float) -> EgoDrive:
+        """The drive with heights: the lidar ``mount_height`` above the ground, rotating about z only."""
+        z = ground.height(self.xy) + mount_height
+        return EgoDrive(
+            self.xy,
+            self.heading,
+            self.nodes,
+            poses_from_path(self.xy, self.heading, z),
+            _boxes(self.xy, self.heading, z - mount_height + EGO_DIMS[2] / 2, EGO_DIMS),
+        )
+
+
+def _segments_needed(max_speed: float, config: SynthConfig) -> int:
+    return int(np.ceil((max_speed * config.n_frames * config.dt + 40.0) / config.block_m)) + 2
+
+
+def _stops_at_corners(rng: np.random.Generator, corners: NDArray, p: float, before: float) -> tuple:
+    keep = rng.random(len(corners)) < p
+    stops = np.maximum(corners[keep] - before, 0.5)
+    return stops, rng.uniform(1.0, 5.0, len(stops))
+
+
+def _follow(path: Path, driving: Driving, config: SynthConfig, v0: float, ground: Ground, h: float):
+    s, _ = drive(path, driving, config.n_frames, config.dt, v0)
+    xy, heading = path.pose_at(s)
+    return xy, heading, ground.height(xy) + h
+
+
+def ego_drive(rng: np.random.Generator, config: SynthConfig) -> EgoDrive:
+    """The ego drives the street grid from near the origin on the right lane, stopping at some junctions;
+    one drive in ten the ego stands still (as in some KITTI sequences). Planar: see
+    :meth:`EgoDrive.on_ground`."""
+    standing = rng.random() < 0.1
+    top = config.ego_max_speed_mps
+    cruise = np.zeros(8) if standing else rng.uniform(0.45, 1.0, 8) * top
+    driving = Driving(cruise, rng.uniform(4.0, 8.0), rng.uniform(1.5, 2.5), rng.uniform(2.5, 3.5), 2.5)
+    nodes = grid_route(rng, (0, 0), int(rng.integers(4)), _segments_needed(top, config))
+    path, corners = route_path(nodes, config.block_m, -LANE_OFFSET, 11.0, 7.0, start_fraction=0.3)
+    path = with_stops(path, *_stops_at_corners(rng, corners, 0.3, 14.0))
+    s, _ = drive(path, driving, config.n_frames, config.dt, float(cruise[0]) * rng.uniform(0.3, 1.0))
+    xy, heading = path.pose_at(s)
+    return EgoDrive(xy, heading, nodes)
+
+
+_KIND_DIMS = {
+    "Car": ((3.6, 4.8), (1.55, 1.85), (1.40, 1.65)),
+    "Van": ((4.6, 5.4), (1.85, 2.05), (1.90, 2.30)),
+    "Pedestrian": ((0.50, 0.95), (0.50, 0.75), (1.55, 1.90)),
+    "Cyclist": ((1.60, 1.85), (0.50, 0.75), (1.60, 1.85)),
+}
+_KIND_REFLECTANCE = {
+    "Car": (0.08, 0.55),
+    "Van": (0.15, 0.6),
+    "Pedestrian": (0.2, 0.45),
+    "Cyclist": (0.2, 0.45),
+}
+
+
+def _dims(rng: np.random.Generator, kind: str) -> tuple[float, float, float]:
+    (l0, l1), (w0, w1), (h0, h1) = _KIND_DIMS[kind]
+    return (
+        round(float(rng.uniform(l0, l1)), 2),
+        round(float(rng.uniform(w0, w1)), 2),
+        round(float(rng.uniform(h0, h1)), 2),
+    )
+
+
+def _near_node(rng: np.random.Generator, ego: EgoDrive, config: SynthConfig) -> tuple[tuple[int, int], int]:
+    """A grid node and a direction (0..3 = E N W S) where the ego is at a random frame: mostly the node
+    nearest the ego and the ego's heading (so the actor is on the ego's road, in view), else a
+    neighbouring node and any direction."""
+    f = int(rng.integers(config.n_frames))
+    p = np.round(ego.xy[f] / config.block_m).astype(np.int64)
+    ego_dir = int(np.round(ego.heading[f] / (np.pi / 2))) % 4
+    if rng.random() < 0.7:
+        return (int(p[0]), int(p[1])), (ego_dir + 2 * int(rng.integers(2))) % 4
+    return (int(p[0] + rng.integers(-1, 2)), int(p[1] + rng.integers(-1, 2))), int(rng.integers(4))
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    kind: str
+    dims: tuple[float, float, float]
+    poses: NDArray[np.float64]
+    boxes: NDArray[np.float64]
+
+
+def _moving(
+    rng: np.random.Generator, config: SynthConfig, ground: Ground, ego: EgoDrive, kind: str, forced_turn: bool
+) -> _Candidate:
+    dims = _dims(rng, kind)
+    if kind == "Pedestrian":
+        offset = float(rng.choice([-1.0, 1.0]) * rng.uniform(6.9, 7.3))
+        radii = (1.0, 1.0)
+        cruise = np.zeros(4) if rng.random() < 0.25 else rng.uniform(0.7, 1.7, 4)
+        driving = Driving(cruise, rng.uniform(3.0, 8.0), rng.uniform(0.5, 1.0), 1.0, 1.2)
+        p_stop = 0.2
+    elif kind == "Cyclist":
+        offset, radii = -CYCLE_OFFSET, (9.0, 5.0)
+        driving = Driving(rng.uniform(2.5, 6.5, 4), rng.uniform(4.0, 8.0), rng.uniform(0.8, 1.5), 2.0, 2.0)
+        p_stop = 0.2
+    else:
+        offset, radii = -LANE_OFFSET, (float(rng.uniform(10.0, 12.0)), float(rng.uniform(6.0, 8.0)))
+        driving = Driving(
+            rng.uniform(5.0, 14.0, 6),
+            rng.uniform(3.0, 7.0),
+            rng.uniform(1.5, 3.0),
+            rng.uniform(2.5, 4.0),
+            rng.uniform(2.5, 3.5),
+        )
+        p_stop = 0.25
+    top = float(driving.cruise.max())
+    if forced_turn:
+        # approach the ego's next junction from a cross street and turn there
+        junction = ego.nodes[1]
+        ego_dir = np.subtract(ego.nodes[1], ego.nodes[0])
+        cross = np.array([-ego_dir[1], ego_dir[0]]) * rng.choice([-1, 1])
+        start = (junction[0] - int(cross[0]), junction[1] - int(cross[1]))
+        direction = int(np.argmax([np.dot(cross, d) for d in ([1, 0], [0, 1], [-1, 0], [0, -1])]))
+        nodes = [start, junction]
+        nodes += grid_route(
+            rng, junction, (direction + int(rng.choice([1, 3]))) % 4, _segments_needed(top, config)
+        )[1:]
+        start_fraction = 1.0 - rng.uniform(8.0, 22.0) / config.block_m
+        v0 = float(driving.cruise[0]) * rng.uniform(0.4, 0.8)
+        p_stop = 0.0
+    else:
+        node, direction = _near_node(rng, ego, config)
+        nodes = grid_route(rng, node, direction, _segments_needed(top, config))
+        start_fraction = float(rng.uniform(0.0, 0.6))
+        v0 = float(driving.cruise[0]) * rng.uniform(0.0, 1.0)
+    path, corners = route_path(nodes, config.block_m, offset, radii[0], radii[1], start_fraction)
+    path = with_stops(path, *_stops_at_corners(rng, corners, p_stop, 3.0 if kind == "Pedestrian" else 12.0))
+    xy, heading, z = _follow(path, driving, config, v0, ground, dims[2] / 2)
+    return _Candidate(kind, dims, poses_from_path(xy, heading, z), _boxes(xy, heading, z, dims))
+
+
+def _parked(rng: np.random.Generator, config: SynthConfig, ground: Ground, ego: EgoDrive) -> _Candidate:
+    kind = "Van" if rng.random() < 0.2 else "Car"
+    dims = _dims(rng, kind)
+    node_ij, direction = _near_node(rng, ego, config)
+    node = np.array(node_ij, dtype=np.float64) * config.block_m
+    d = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])[direction]
+    side = float(rng.choice([-1.0, 1.0]))
+    n = np.array([-d[1], d[0]]) * side
+    u = rng.uniform(JUNCTION_CLEAR, config.block_m - JUNCTION_CLEAR)
+    xy = node + d * u + n * (PARKING_OFFSET + rng.uniform(-0.15, 0.15))
+    heading = float(np.arctan2(d[1], d[0])) + (np.pi if (side > 0) == (rng.random() < 0.85) else 0.0)
+    heading += rng.normal(0.0, 0.03)
+    f = config.n_frames
+    xy_f = np.tile(xy, (f, 1))
+    h_f = np.full(f, heading)
+    z_f = np.full(f, ground.height(xy)[0] + dims[2] / 2)
+    return _Candidate(kind, dims, poses_from_path(xy_f, h_f, z_f), _boxes(xy_f, h_f, z_f, dims))
+
+
+def sample_agents(
+    rng: np.random.Generator, config: SynthConfig, ground: Ground, ego: EgoDrive, static_footprints: NDArray
+) -> list[Agent]:
+    """All actors of a sequence, ids by distance to the ego at frame 0 (nearest first). The first two
+    moving cars turn at the ego's next junction (yaw rates of 30-50 deg/s)."""
+    occupancy = Occupancy(config.n_frames, static_footprints)
+    occupancy.add(ego.boxes)
+    wanted = (
+        [("Car", i < 2) for i in range(config.n_moving_cars)]
+        + [("Parked", False)] * config.n_parked_cars
+        + [("Pedestrian", False)] * config.n_pedestrians
+        + [("Cyclist", False)] * config.n_cyclists
+    )
+    accepted: list[_Candidate] = []
+    for kind, forced in wanted:
+        for _ in range(30):
+            c = (
+                _parked(rng, config, ground, ego)
+                if kind == "Parked"
+                else _moving(rng, config, ground, ego, kind, forced)
+            )
+            if not occupancy.conflicts(c.boxes):
+                occupancy.add(c.boxes)
+                accepted.append(c)
+                break
+    ego_xy = ego.xy[0]
+    order = np.argsort([np.linalg.norm(c.poses[0, :2, 3] - ego_xy) for c in accepted], kind="stable")
+    agents = []
+    for track_id, i in enumerate(order):
+        c = accepted[i]
+        lo, hi = _KIND_REFLECTANCE[c.kind]
+        agents.append(
+            Agent(
+                track_id,
+                c.kind,
+                c.dims,
+                c.poses,
+                np.ones(config.n_frames, dtype=bool),
+                object_mesh(c.kind, *c.dims, inset=config.noise_clip_m),
+                float(rng.uniform(lo, hi)),
+            )
+        )
+    return agents
