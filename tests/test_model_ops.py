@@ -22,7 +22,7 @@ def fps_reference(p: np.ndarray, m: int) -> np.ndarray:
 
 def test_fps_hand_case_on_a_line() -> None:
     xyz = torch.tensor([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [10, 0, 0], [5, 0, 0]])
-    # 0 -> farthest 10 (idx 3) -> farthest from {0, 10} is 5 (idx 4) -> then 2 (dist 2 to 0? 3 to 5: min 2) vs 1
+    # 0, then 10 (idx 3), then 5 (idx 4, 5 m from both), then 2 (idx 2: 2 m from 0, 3 m from 5)
     assert farthest_point_sample(xyz, 4).tolist() == [0, 3, 4, 2]
 
 
