@@ -1,0 +1,72 @@
+"""`dft info ROOT` through typer's CliRunner."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from dft_cli.main import app
+from test_kitti_root import make_root
+from typer.testing import CliRunner
+
+runner = CliRunner()
+
+
+def _info(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, ["info", *args, "--no-progress"], env={"COLUMNS": "200"})
+    return result.exit_code, result.output
+
+
+def test_real_label_only_root_reads_clean(kitti_tracking: Path, tmp_path: Path) -> None:
+    code, out = _info(str(kitti_tracking), "--json", str(tmp_path / "info.json"))
+    assert code == 0, out
+    assert "layout flat" in out and "clean: 0 errors, 0 mismatches, 0 notes" in out
+    assert "65,301" in out and "8,008" in out and "27,300" in out and "Person" in out
+    report = json.loads((tmp_path / "info.json").read_text())
+    assert report["layout"] == "flat" and len(report["sequences"]) == 21
+    assert [s["frames"] for s in report["sequences"]][:3] == [154, 447, 233]
+    assert sum(s["class_rows"].get("Tram", 0) for s in report["sequences"]) == 595
+    assert report["problems"] == [] and report["counts"] == {"error": 0, "mismatch": 0, "note": 0}
+
+
+def test_synthetic_root_with_missing_scans(tmp_path: Path) -> None:
+    make_root(tmp_path, missing={"0001": [2, 3]})
+    code, out = _info(str(tmp_path))
+    assert code == 0, out
+    assert "layout nested (training/)" in out
+    assert "note: " in out and "0001: 2 frame(s) without a scan: 2-3" in out
+    assert "0 errors, 0 mismatches, 1 note" in out
+
+
+def test_malformed_file_exits_2_naming_file_and_line(tmp_path: Path) -> None:
+    make_root(tmp_path)
+    lpath = tmp_path / "training" / "label_02" / "0001.txt"
+    lines = lpath.read_text().splitlines()
+    lines[6] = lines[6].replace("Car", "Car nan", 1).rsplit(" ", 1)[0]
+    lpath.write_text("\n".join(lines) + "\n")
+    code, out = _info(str(tmp_path))
+    assert code == 2, out
+    assert f"error: {lpath}:7: non-finite label value" in out
+    assert "1 error, 0 mismatches" in out
+
+
+def test_mismatch_exits_1(tmp_path: Path) -> None:
+    make_root(tmp_path)
+    for f in (9, 10, 11):
+        (tmp_path / "training" / "velodyne" / "0000" / f"{f:06d}.bin").unlink()
+    (tmp_path / "training" / "oxts" / "0000.txt").unlink()
+    code, out = _info(str(tmp_path))
+    assert code == 1, out
+    lpath = tmp_path / "training" / "label_02" / "0000.txt"
+    assert f"mismatch: {lpath}:28: label frame 9 beyond the last scan 8" in out
+
+
+def test_not_a_root_is_one_line(tmp_path: Path) -> None:
+    code, out = _info(str(tmp_path))
+    assert code == 2
+    assert out.strip().count("\n") == 0 and "not a KITTI tracking root" in out
+
+
+def test_help() -> None:
+    result = runner.invoke(app, ["info", "--help"])
+    assert result.exit_code == 0 and "Validate a root" in result.output
