@@ -5,10 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from dft_cli.main import app
+import typer
+from dft_cli import info_cmd
 from test_kitti_root import make_root
 from typer.testing import CliRunner
 
+# The command as cli/main.py registers it, on an app of its own so that other commands play no part.
+app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+app.callback()(lambda: None)
+info_cmd.register(app)
 runner = CliRunner()
 
 
