@@ -63,6 +63,7 @@ class TrackingRoot:
         self.subset = subset
         self.base, self.nested = _find_base(self.path, subset, TRACKING_PARTS, "KITTI tracking")
         self._labels: dict[str, pd.DataFrame] = {}
+        self._oxts: dict[str, NDArray[np.float64]] = {}
 
     def __repr__(self) -> str:
         return f"TrackingRoot({str(self.path)!r}, subset={self.subset!r})"
@@ -115,8 +116,10 @@ class TrackingRoot:
         return read_calib(self.calib_path(seq))
 
     def oxts(self, seq: str) -> NDArray[np.float64]:
-        """(F, 30) oxts rows."""
-        return read_oxts(self.oxts_path(seq))
+        """(F, 30) oxts rows; parsed once, a copy returned."""
+        if seq not in self._oxts:
+            self._oxts[seq] = read_oxts(self.oxts_path(seq))
+        return self._oxts[seq].copy()
 
     def scan_frames(self, seq: str) -> list[int]:
         """Frames that have a ``.bin`` scan, sorted."""
