@@ -7,6 +7,7 @@ World frame: x east, y north, z up (metres). Roads run along ``x = i * block`` a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +36,12 @@ REFLECTANCE = {
     "trunk": 0.30,
     "crown": 0.52,
 }
+
+
+class HeightField(Protocol):
+    def height(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Ground heights (N,) at world positions (N, 2)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -68,7 +75,9 @@ def random_ground(rng: np.random.Generator, lo: NDArray[np.float64], hi: NDArray
     )
 
 
-def ground_mesh(ground: Ground, lo: NDArray[np.float64], hi: NDArray[np.float64], cell: float = 2.0) -> Mesh:
+def ground_mesh(
+    ground: HeightField, lo: NDArray[np.float64], hi: NDArray[np.float64], cell: float = 2.0
+) -> Mesh:
     """A triangulated grid of the ground over ``lo``..``hi`` (2,) with ``cell`` metre spacing."""
     xs = np.arange(lo[0], hi[0] + cell, cell)
     ys = np.arange(lo[1], hi[1] + cell, cell)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from dft_data.kitti.calib import Calib
@@ -22,7 +23,8 @@ class SequenceWorld:
 
     ``static``: material -> mesh in the world frame (``"ground"`` among them); ``world_SE3_lidar``
     (F, 4, 4); ``agents`` with their poses over the same F frames; ``block_m`` the street grid pitch for
-    the ground's road markings (None: plain asphalt ground).
+    the ground's road markings (None: plain asphalt ground); ``fixed_labels`` the label rows to write
+    as they are (a replay) instead of labelling the simulation.
     """
 
     name: str
@@ -32,6 +34,7 @@ class SequenceWorld:
     agents: list[Agent]
     block_m: float | None
     ego_known: bool = True
+    fixed_labels: pd.DataFrame | None = None
 
     @property
     def n_frames(self) -> int:

@@ -45,6 +45,7 @@ class SequenceJob:
     seq: int
     config: SynthConfig
     seed: int
+    n_frames: int
     replay: dict[str, Any] | None = None  # replay.build_replay_world keyword arguments
 
 
@@ -104,7 +105,10 @@ def write_sequence(job: SequenceJob, progress: Progress | None = None) -> str:
         else:
             scanner = scanner or Scanner(world, job.config)
             scan = scanner.render(t, np.random.default_rng([job.seed, job.seq, t]))
-            rows = frame_labels(world, t, scan.hits, scan.expected, job.config)
+            if world.fixed_labels is not None:
+                rows = world.fixed_labels[world.fixed_labels["frame"] == t]
+            else:
+                rows = frame_labels(world, t, scan.hits, scan.expected, job.config)
             write_velodyne(bin_path, scan.points)
             if t < last:
                 flow, valid = true_flow(world, t, scan.points, scan.track_id)
@@ -154,7 +158,7 @@ def run_jobs(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     root.mkdir(parents=True, exist_ok=True)
-    total = sum(job.config.n_frames for job in jobs)
+    total = sum(job.n_frames for job in jobs)
     with Progress(
         TextColumn("synth"),
         BarColumn(),
@@ -195,6 +199,9 @@ def synthesize(
     """Write a synthetic KITTI tracking root at ``out`` and return it. Byte-identical for the same config
     and seed whatever ``workers``."""
     out = Path(out)
-    jobs = [SequenceJob(str(out), config.first_seq + i, config, int(seed)) for i in range(config.n_seqs)]
+    jobs = [
+        SequenceJob(str(out), config.first_seq + i, config, int(seed), config.n_frames)
+        for i in range(config.n_seqs)
+    ]
     manifest = {"method": "synth", "seed": int(seed), "options": config.to_dict(), "inputs": None}
     return run_jobs(out, jobs, workers, show_progress, manifest)
