@@ -267,6 +267,10 @@ def test_lidar_boxes_to_labels_hand_case(kitti_tracking: Path) -> None:
     behind = lidar_boxes_to_labels(np.array([[-20.0, 0, -0.8, 4, 2, 1.5, 0]]), calib, ["Car"])
     assert behind[["x1", "y1", "x2", "y2"]].iloc[0].tolist() == [0, 0, 0, 0] and behind["truncated"][0] == 1.0
     assert behind["track_id"][0] == -1 and behind["frame"][0] == 0
+    empty = lidar_boxes_to_labels(np.zeros((0, 7)), calib, [], scores=np.zeros(0))
+    assert len(empty) == 0 and list(empty.columns) == [*LABEL_COLUMNS, "score"]
+    assert labels_to_lidar_boxes(empty, calib).shape == (0, 7)
+    assert empty.dtypes.equals(df.dtypes)  # the same dtypes as a filled frame
 
 
 @settings(max_examples=60, deadline=None)

@@ -281,7 +281,7 @@ def lidar_boxes_to_labels(
     data = {
         "frame": column(frames, 0, np.int64),
         "track_id": column(track_ids, -1, np.int64),
-        "type": column(types, "", object),
+        "type": pd.Series(column(types, "", object), dtype=str),
         "truncated": column(truncated, trunc, np.float64),
         "occluded": column(occluded, 0, np.int64),
         "alpha": alpha_from_ry(ry, loc),
