@@ -18,6 +18,7 @@ from dft_data.augment.config import (
 from dft_data.augment.global_steps import random_flip, random_rotation, random_scaling
 from dft_data.augment.gt_sampling import GTSampler
 from dft_data.augment.sample import AugmentedPair
+from dft_data.flow.pairs import FramePair
 from dft_data.gtdb.database import GTDatabase
 
 Step = Callable[[AugmentedPair, np.random.Generator], AugmentedPair]
@@ -56,7 +57,7 @@ class PairAugmentor:
         self.config = config
         self.steps: list[tuple[str, Step]] = [(s.name, build_step(s, gtdb)) for s in config.steps]
 
-    def augment(self, pair: object, rng: np.random.Generator) -> AugmentedPair:
+    def augment(self, pair: FramePair | AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
         """The augmented pair; all randomness is drawn from ``rng`` in step order."""
         sample = pair if isinstance(pair, AugmentedPair) else AugmentedPair.from_frame_pair(pair)
         for _, step in self.steps:

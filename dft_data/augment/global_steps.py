@@ -8,6 +8,7 @@ through the same linear map ``A`` of the sensor frame (a flip, a rotation or a s
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -16,9 +17,18 @@ from dft_data.augment.sample import AugmentedPair
 from dft_data.geometry import SE3, rot_z, wrap_angle
 
 
+@numba.njit(cache=True)
+def _map_xyz(src: NDArray[np.float32], a: NDArray[np.float64], out: NDArray[np.float32]) -> None:
+    """``out[:, :3] = a @ src[:, :3]`` per row, computed in float64 (no BLAS threads)."""
+    for i in range(src.shape[0]):
+        x, y, z = float(src[i, 0]), float(src[i, 1]), float(src[i, 2])
+        for r in range(3):
+            out[i, r] = a[r, 0] * x + a[r, 1] * y + a[r, 2] * z
+
+
 def _map_points(points: NDArray[np.float32], a: NDArray[np.float64]) -> NDArray[np.float32]:
     out = points.copy()
-    out[:, :3] = (points[:, :3].astype(np.float64) @ a.T).astype(np.float32)
+    _map_xyz(np.ascontiguousarray(points), np.ascontiguousarray(a), out)
     return out
 
 
@@ -50,7 +60,7 @@ def apply_linear(
         points2=_map_points(pair.points2, a),
         boxes1=_map_boxes(pair.boxes1, a, yaw_sign, yaw_add, scale),
         boxes2=_map_boxes(pair.boxes2, a, yaw_sign, yaw_add, scale),
-        flow=(pair.flow.astype(np.float64) @ a.T).astype(np.float32),
+        flow=_map_points(pair.flow, a),
         lidar_t_SE3_lidar_tm1=ego,
     )
 

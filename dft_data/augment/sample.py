@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dft_data.flow.pairs import FramePair
 from dft_data.geometry import SE3, as_boxes
 
 
@@ -73,6 +74,26 @@ class AugmentedPair:
                 if value.shape[0] != m:
                     raise ValueError(f"{name} has {value.shape[0]} entries for {m} boxes")
                 object.__setattr__(self, name, value)
+
+    @staticmethod
+    def from_frame_pair(pair: FramePair) -> AugmentedPair:
+        """The starting sample of a :class:`dft_data.flow.pairs.FramePair` (nothing pasted yet)."""
+        ego = SE3.from_matrix(pair.lidar_t_SE3_lidar_tm1) if pair.ego_known else None
+        return AugmentedPair(
+            points1=pair.points1,
+            points2=pair.points2,
+            boxes1=pair.boxes1,
+            boxes2=pair.boxes2,
+            track_ids1=pair.track_ids1,
+            track_ids2=pair.track_ids2,
+            classes1=pair.classes1,
+            classes2=pair.classes2,
+            flow=pair.flow,
+            valid=pair.valid,
+            lidar_t_SE3_lidar_tm1=ego,
+            pasted1=np.zeros(len(pair.boxes1), dtype=bool),
+            pasted2=np.zeros(len(pair.boxes2), dtype=bool),
+        )
 
     def with_(self, **changes: Any) -> AugmentedPair:
         """A copy with some fields replaced (the steps never modify a pair in place)."""
