@@ -1,0 +1,82 @@
+"""Typed evaluation settings: similarity mode, classes, metric families and the KITTI preprocessing rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+
+SIMS = ("2d", "bev", "3d")
+METRIC_FAMILIES = ("hota", "clear", "identity", "samota")
+DEFAULT_METRICS = ("hota", "clear", "identity")
+
+
+@dataclass(frozen=True)
+class ClassRule:
+    """One evaluated class: the KITTI ``type`` strings (lower case) that are it, and its distractors.
+
+    Ground truth of a distractor type (or too occluded / truncated) never counts as a miss, and a tracker
+    box matched to it is removed before scoring (KITTI's "neighbouring classes")."""
+
+    name: str
+    types: tuple[str, ...]
+    distractors: tuple[str, ...]
+
+
+# Car: Van is the distractor; pedestrian: Person (KITTI tracking's name for a person sitting; the object
+# dataset spells it Person_sitting). Cyclist has none, as in the KITTI object devkit and AB3DMOT: no other
+# KITTI type is a near duplicate of a person riding a bike, and a cyclist box on a pedestrian is a class
+# error.
+CLASS_RULES = MappingProxyType({
+    "car": ClassRule("car", ("car",), ("van",)),
+    "pedestrian": ClassRule("pedestrian", ("pedestrian",), ("person", "person_sitting")),
+    "cyclist": ClassRule("cyclist", ("cyclist",), ()),
+})
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Settings of one evaluation.
+
+    ``sim``: "2d" (image-box IoU, the official KITTI HOTA), "bev" (rotated bird's-eye-view IoU) or "3d"
+    (3D IoU) of the boxes. ``distractor_iou``: the similarity at which a tracker box counts as matched to
+    a distractor or ignored ground truth and is removed; KITTI uses 0.5 in 2D, and we use 0.25 in BEV / 3D
+    (None picks these), the 3D IoU that AB3DMOT counts as a detection of the object. ``clear_iou``: the
+    CLEAR / Identity match threshold. ``samota_iou``: the 3D IoU threshold of AB3DMOT's sAMOTA family.
+    """
+
+    sim: str = "2d"
+    classes: tuple[str, ...] = ("car", "pedestrian")
+    metrics: tuple[str, ...] = DEFAULT_METRICS
+    distractor_iou: float | None = None
+    clear_iou: float = 0.5
+    samota_iou: float = 0.25
+    samota_points: int = 40
+    max_occlusion: int = 2
+    max_truncation: int = 0
+    min_height: float = 25.0
+    dontcare_ioa: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.sim not in SIMS:
+            raise ValueError(f"sim must be one of {', '.join(SIMS)}, got {self.sim!r}")
+        unknown = [c for c in self.classes if c not in CLASS_RULES]
+        if unknown or not self.classes:
+            raise ValueError(f"classes must be among {', '.join(CLASS_RULES)}, got {', '.join(self.classes)}")
+        bad = [m for m in self.metrics if m not in METRIC_FAMILIES]
+        if bad or not self.metrics:
+            known = ", ".join(METRIC_FAMILIES)
+            raise ValueError(f"metrics must be among {known}, got {', '.join(self.metrics)}")
+        for name in ("clear_iou", "samota_iou"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1]")
+        if self.distractor_iou is not None and not 0.0 < self.distractor_iou <= 1.0:
+            raise ValueError("distractor_iou must be in (0, 1]")
+        if self.samota_points < 1:
+            raise ValueError("samota_points must be positive")
+
+    @property
+    def distractor_threshold(self) -> float:
+        """The distractor-matching similarity actually used."""
+        if self.distractor_iou is not None:
+            return self.distractor_iou
+        return 0.5 if self.sim == "2d" else 0.25

@@ -1,0 +1,150 @@
+"""KITTI's preprocessing, re-implemented from TrackEval's Kitti2DBox for any class and similarity.
+
+For one class of one sequence, frame by frame:
+
+1. Ground truth of the class or of a distractor type (``ClassRule``), with a non-negative id; tracker rows
+   of the class with a non-negative id. DontCare rows are ignore regions.
+2. Tracker and ground truth are matched (Hungarian, similarity >= the distractor threshold); a tracker
+   box matched to a distractor, or to ground truth occluded > 2 or truncated > 0, is removed.
+3. An unmatched tracker box of image height <= 25 px, or with more than half its image area inside a
+   DontCare region, is removed.
+4. Only ground truth of the class itself, not occluded / truncated beyond the limits, is kept.
+
+Ids are then relabelled 0..n-1 in sorted order. The result is TrackEval's documented per-sequence data
+dict, which its metrics consume. With the 2D IoU and threshold 0.5 this is exactly Kitti2DBox (tested).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from dft_bench.eval.config import ClassRule, EvalConfig
+from dft_bench.eval.kitti3d import ScoredSequence, image_box_iou
+
+_EPS = float(np.finfo("float").eps)
+
+
+def _frame_groups(
+    frame: NDArray[np.int64], mask: NDArray[np.bool_], num_frames: int
+) -> list[NDArray[np.int64]]:
+    """Row indices (file order) of the masked rows, one array per frame."""
+    idx = np.flatnonzero(mask)
+    order = idx[np.argsort(frame[idx], kind="stable")]
+    bounds = np.searchsorted(frame[order], np.arange(num_frames + 1))
+    return [order[bounds[t] : bounds[t + 1]] for t in range(num_frames)]
+
+
+def _matched_pairs(scores: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Hungarian matching maximising the (already thresholded, >= 0) scores; pairs with score > eps.
+
+    When the non-zero scores already form a matching (at most one per row and column) that matching is the
+    unique optimum and is returned without the solver."""
+    nz = scores > _EPS
+    if not nz.any():
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    if (nz.sum(axis=0) <= 1).all() and (nz.sum(axis=1) <= 1).all():
+        rows, cols = np.nonzero(nz)
+        return rows.astype(np.int64), cols.astype(np.int64)
+    rows, cols = linear_sum_assignment(-scores)
+    ok = scores[rows, cols] > _EPS
+    return rows[ok].astype(np.int64), cols[ok].astype(np.int64)
+
+
+def _relabel(ids: list[NDArray[np.int64]]) -> tuple[list[NDArray[np.int64]], int]:
+    present = np.unique(np.concatenate(ids)) if ids else np.zeros(0, dtype=np.int64)
+    return [np.searchsorted(present, i).astype(np.int64) for i in ids], int(present.size)
+
+
+def preprocess_sequence(
+    scored: ScoredSequence, rules: Sequence[ClassRule], cfg: EvalConfig
+) -> list[dict[str, Any]]:
+    """TrackEval's preprocessed data dicts of one sequence, one per class rule (see the module docstring).
+
+    Each frame's similarity is computed once for the rows of all the classes and sliced per class."""
+    gt, trk, n = scored.gt, scored.trk, scored.num_frames
+    gt_sel = [np.isin(gt.type, (*r.types, *r.distractors)) & (gt.track_id >= 0) for r in rules]
+    trk_sel = [np.isin(trk.type, r.types) & (trk.track_id >= 0) for r in rules]
+    gt_groups = _frame_groups(gt.frame, np.logical_or.reduce(gt_sel), n)
+    trk_groups = _frame_groups(trk.frame, np.logical_or.reduce(trk_sel), n)
+    dc_groups = _frame_groups(gt.frame, gt.type == "dontcare", n)
+    occluded = (gt.occlusion > cfg.max_occlusion + _EPS) | (gt.truncation > cfg.max_truncation + _EPS)
+    ignored = [~np.isin(gt.type, r.types) | occluded for r in rules]
+    out = [_Frames() for _ in rules]
+    sims = scored.frame_similarities(gt_groups, trk_groups)
+    for t in range(n):
+        g_all, k_all, sim_all = gt_groups[t], trk_groups[t], sims[t]
+        for c, frames in enumerate(out):
+            gm, km = gt_sel[c][g_all], trk_sel[c][k_all]
+            _frame(scored, cfg, g_all[gm], k_all[km], sim_all[gm][:, km], dc_groups[t], ignored[c], frames)
+    return [f.data(scored.seq, n) for f in out]
+
+
+class _Frames:
+    """Per-frame lists of one class's preprocessed sequence."""
+
+    def __init__(self) -> None:
+        self.gt_ids: list[NDArray[np.int64]] = []
+        self.trk_ids: list[NDArray[np.int64]] = []
+        self.gt_dets: list[NDArray[np.float64]] = []
+        self.trk_dets: list[NDArray[np.float64]] = []
+        self.confidences: list[NDArray[np.float64]] = []
+        self.sims: list[NDArray[np.float64]] = []
+
+    def data(self, seq: str, n: int) -> dict[str, Any]:
+        gt_ids, num_gt_ids = _relabel(self.gt_ids)
+        trk_ids, num_trk_ids = _relabel(self.trk_ids)
+        return {
+            "gt_ids": gt_ids,
+            "tracker_ids": trk_ids,
+            "gt_dets": self.gt_dets,
+            "tracker_dets": self.trk_dets,
+            "tracker_confidences": self.confidences,
+            "similarity_scores": self.sims,
+            "num_gt_dets": int(sum(len(i) for i in gt_ids)),
+            "num_tracker_dets": int(sum(len(i) for i in trk_ids)),
+            "num_gt_ids": num_gt_ids,
+            "num_tracker_ids": num_trk_ids,
+            "num_timesteps": n,
+            "seq": seq,
+        }
+
+
+def _frame(
+    scored: ScoredSequence,
+    cfg: EvalConfig,
+    g: NDArray[np.int64],
+    k: NDArray[np.int64],
+    sim: NDArray[np.float64],
+    dc: NDArray[np.int64],
+    ignored_gt: NDArray[np.bool_],
+    out: _Frames,
+) -> None:
+    """Steps 2-4 for one frame: ground-truth rows g, tracker rows k, their similarity (G, T)."""
+    remove = np.zeros(len(k), dtype=bool)
+    unmatched = np.ones(len(k), dtype=bool)
+    if len(g) and len(k):
+        threshold = cfg.distractor_threshold
+        rows, cols = _matched_pairs(np.where(sim < threshold - _EPS, 0.0, sim))
+        remove[cols[ignored_gt[g[rows]]]] = True
+        unmatched[cols] = False
+    if unmatched.any():
+        cand = np.flatnonzero(unmatched)
+        boxes = scored.trk_image[k[cand]]
+        drop = boxes[:, 3] - boxes[:, 1] <= cfg.min_height + _EPS
+        if len(dc):
+            ioa = image_box_iou(boxes, scored.gt.box2d[dc], do_ioa=True)
+            drop |= (ioa > cfg.dontcare_ioa + _EPS).any(axis=1)
+        remove[cand[drop]] = True
+    kk = k[~remove]
+    gk = ~ignored_gt[g]
+    out.gt_ids.append(scored.gt.track_id[g[gk]])
+    out.trk_ids.append(scored.trk.track_id[kk])
+    out.gt_dets.append(scored.gt_image[g[gk]])
+    out.trk_dets.append(scored.trk_image[kk])
+    out.confidences.append(scored.trk.score[kk])
+    out.sims.append(sim[gk][:, ~remove])
