@@ -45,7 +45,7 @@ def flow(
         str | None, typer.Option(help="Types labelled, e.g. 'Car,Pedestrian' (default: all but DontCare).")
     ] = None,
     box_margin: Annotated[
-        float, typer.Option(help="Grows every box half extent (m) for point membership.")
+        float, typer.Option(help="Grows box length and width (m each side, not height) for point membership.")
     ] = DEFAULT_BOX_MARGIN,
     stride: Annotated[int, typer.Option(min=1, help="Pairs (t-K, t).")] = 1,
     scheduler: Annotated[

@@ -76,6 +76,12 @@ def test_point_in_two_boxes_goes_to_the_deepest() -> None:
     np.testing.assert_allclose(lab.flow[:, 0], [0.0, 1.0], atol=1e-6)
 
 
+def test_margin_grows_length_and_width_not_height() -> None:
+    p = np.array([[12.03, 0.0, 0.0], [10.0, 1.03, 0.0], [10.0, 0.0, -0.78], [10.0, 0.0, 0.78]])
+    lab = compute_flow(p, _box(10, 0, 0), [2], _box(11, 0, 0), [2], SE3.identity(), box_margin=0.05)
+    assert lab.track_id.tolist() == [2, 2, -1, -1]  # beside: in; 3 cm below the bottom / above the top: out
+
+
 def test_excluded_class_points_are_invalid_and_margin_grows_boxes() -> None:
     p = np.array([[10.0, 0.0, 0.0], [30.0, 0.0, 0.0], [12.04, 0.0, 0.0]])
     lab = compute_flow(p, _box(10, 0, 0), [2], _box(11, 0, 0), [2], SE3.identity(), box_margin=0.05,
@@ -98,7 +104,9 @@ def test_bad_arguments_raise() -> None:
 
 def _reference_flow(p, b0, ids0, b1, ids1, ego, method, margin) -> tuple[np.ndarray, np.ndarray]:
     """Point by point with SE3 objects: an independent reading of the SPEC formulas."""
-    idx = points_in_boxes_reference(p, b0, margin)
+    grown = b0.copy()
+    grown[:, 3:5] += 2 * margin  # the margin widens and lengthens, never heightens
+    idx = points_in_boxes_reference(p, grown, 0.0)
     flow, valid = np.zeros_like(p), np.zeros(len(p), dtype=bool)
     for i, j in enumerate(idx):
         if j < 0:

@@ -23,7 +23,7 @@ from rich.progress import Progress
 from scipy.spatial import cKDTree
 
 from dft_data.errors import DftInputError
-from dft_data.flow.labels import METHODS, FlowLabels
+from dft_data.flow.labels import METHODS, FlowLabels, grow_boxes
 from dft_data.flow.pipeline import FlowConfig, job_labels, make_job, read_flow_npz, read_manifest
 from dft_data.flow.tracklets import SequenceBoxes, sequence_boxes
 from dft_data.geometry import points_in_boxes, wrap_angle
@@ -40,7 +40,8 @@ OBJECT_COLUMNS = ["source", "seq", "frame", "frame_to", "track_id", "class", "ya
 @dataclass(frozen=True)
 class CheckConfig:
     """yaw_bins_deg: edges of the |yaw change| bins (deg); moving_threshold_m: world motion between the
-    frames above which a point counts as moving; residual_margin_m: box margin for frame t's points."""
+    frames above which a point counts as moving; residual_margin_m: growth of the boxes' length and width
+    (m each side) that picks frame t's points of an object."""
 
     yaw_bins_deg: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 180.0)
     moving_threshold_m: float = 0.05
@@ -48,12 +49,9 @@ class CheckConfig:
 
 
 def point_errors(flow: NDArray[np.floating], truth: NDArray[np.floating]) -> tuple[NDArray, NDArray]:
-    """EPE (N,) and relative error (N,) = EPE / |truth| (inf where the truth is 0 and EPE is not)."""
+    """EPE (N,) and relative error (N,) = EPE / (|truth| + 1e-4), as in FlowNet3D's evaluation."""
     epe = np.linalg.norm(np.asarray(flow, np.float64) - np.asarray(truth, np.float64), axis=1)
-    norm = np.linalg.norm(np.asarray(truth, np.float64), axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(norm > 0, epe / norm, np.where(epe > 0, np.inf, 0.0))
-    return epe, rel
+    return epe, epe / (np.linalg.norm(np.asarray(truth, np.float64), axis=1) + 1e-4)
 
 
 def scene_flow_metrics(flow: NDArray[np.floating], truth: NDArray[np.floating]) -> dict[str, float]:
@@ -231,15 +229,16 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
     yaw_of = {int(k): float(np.rad2deg(abs(wrap_angle(b1.boxes[row_t[int(k)], 6] - b0.boxes[j, 6]))))
               for j, k in enumerate(b0.track_ids) if int(k) in row_t}
 
-    truth = None
+    truth, truth_valid = None, np.zeros(0, dtype=bool)
     tpath = None if truth_dir is None else truth_dir / seq / f"{tm1:06d}.npz"
     if tpath is not None and t == tm1 + 1 and tpath.is_file():
         with np.load(tpath, allow_pickle=False) as z:
             truth = z["flow"].astype(np.float64)
-        if truth.shape != (len(p1), 3):
+            truth_valid = z["valid"].astype(bool) if "valid" in z.files else np.ones(len(truth), dtype=bool)
+        if truth.shape != (len(p1), 3) or truth_valid.shape != (len(p1),):
             raise DftInputError(tpath, f"truth flow {truth.shape} for a scan of {len(p1)} points")
     if truth is not None:
-        v = labels.valid
+        v = labels.valid & truth_valid
         epe, rel = point_errors(labels.flow[v], truth[v])
         tid = labels.track_id[v]
         acc("all", "all").add(epe, rel)
@@ -264,7 +263,7 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
     if not yaw_of:
         return
     p2 = np.asarray(root.read_scan(seq, t))[:, :3].astype(np.float64)
-    in_t = points_in_boxes(p2, b1.boxes, config.residual_margin_m) if len(b1.boxes) else np.zeros(0, int)
+    in_t = points_in_boxes(p2, grow_boxes(b1.boxes, config.residual_margin_m))
     moved = p1[:, :3].astype(np.float64) + labels.flow
     for k, yaw in yaw_of.items():
         mine = (labels.track_id == k) & labels.valid
@@ -272,7 +271,10 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
         if not mine.any():
             continue
         residual = float(cKDTree(target).query(moved[mine])[0].mean()) if len(target) else np.nan
-        epe = float(point_errors(labels.flow[mine], truth[mine])[0].mean()) if truth is not None else np.nan
+        epe = np.nan
+        if truth is not None and (mine & truth_valid).any():
+            both = mine & truth_valid
+            epe = float(point_errors(labels.flow[both], truth[both])[0].mean())
         objects.append({"source": src.name, "seq": seq, "frame": tm1, "frame_to": t, "track_id": k,
                         "class": cls_of[k], "yaw_change_deg": yaw, "points": int(mine.sum()),
                         "target_points": len(target), "residual_m": residual, "epe3d": epe})

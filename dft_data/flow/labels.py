@@ -11,9 +11,9 @@ position at frame t in frame t's lidar coordinates (ego motion included):
 - anywhere else (background): ``p~ = lidar_t_SE3_lidar_tm1 @ p``, ``valid`` True when the ego motion
   is known, else flow 0 and ``valid`` False.
 
-A point inside several boxes belongs to the box it is deepest in, the rule of
-:func:`dft_data.geometry.points_in_boxes` (smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)`` with the
-margin-grown half extents, ties to the lower box index).
+Membership uses the boxes grown by ``box_margin`` in length and width (not height). A point inside
+several boxes belongs to the box it is deepest in, the rule of :func:`dft_data.geometry.points_in_boxes`
+(smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)`` with the grown half extents, ties to the lower box index).
 """
 
 from __future__ import annotations
@@ -29,9 +29,12 @@ from dft_data.geometry import SE3, as_boxes, box_poses, points_in_boxes
 Method = Literal["transformation", "translation"]
 METHODS: tuple[str, ...] = ("transformation", "translation")
 
-# Grows every half extent of the labelled boxes (m). Chosen by `benchmarks/bench_flow.py --margin`
-# on the synthetic world (docs/readme_flow.md): labels have ~1 cm precision and the scanner ~2 cm
-# range noise, so 5 cm keeps >= 99 % of the object points while taking few ground points.
+# Grows the boxes' length and width (m on each side; the height is kept: the bottom face lies on the
+# ground and growing it takes ground points). Measured by `benchmarks/bench_flow.py --margin-study`
+# (docs/readme_flow.md): on the synthetic world a vertical margin of 5 cm triples the ground points taken
+# into boxes while the horizontal one adds 10 %; on the real KITTI object frames the 5 cm side shell holds
+# a pedestrian's arms (20 of 26 points 1.05-1.37 m above the ground) that tight labels (~1 cm precision)
+# leave out.
 DEFAULT_BOX_MARGIN = 0.05
 
 
@@ -63,6 +66,13 @@ def _as_ids(ids: NDArray[np.integer], n: int, what: str) -> NDArray[np.int64]:
     if np.unique(a).shape[0] != n:
         raise ValueError(f"{what}: duplicate track ids {a.tolist()}")
     return a
+
+
+def grow_boxes(boxes: NDArray[np.floating], margin: float) -> NDArray[np.float64]:
+    """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side; height unchanged."""
+    b = as_boxes(boxes).copy()
+    b[:, 3:5] += 2.0 * margin
+    return b
 
 
 def box_motions(
@@ -103,7 +113,7 @@ def compute_flow(
 
     points_tm1: (N, >=3) lidar t-1 (x, y, z read); boxes_tm1: (M, 7) lidar t-1 with track ids (M,);
     boxes_t: (K, 7) lidar t with track ids (K,); lidar_t_SE3_lidar_tm1: the ego motion or None when
-    unknown; box_margin (m) grows every box half extent for the point membership test;
+    unknown; box_margin (m) grows every box's length and width on each side for the point membership;
     exclude_boxes_tm1: (L, 7) boxes of classes not labelled, their points get ``valid`` False.
     """
     if method not in METHODS:
@@ -133,12 +143,12 @@ def compute_flow(
         trans[m] = lidar_t_SE3_lidar_tm1.translation
         box_valid[m] = True
 
-    idx = points_in_boxes(p, b0, box_margin) if m else np.full(n, -1, dtype=np.int32)
+    idx = points_in_boxes(p, grow_boxes(b0, box_margin)) if m else np.full(n, -1, dtype=np.int32)
     row = np.where(idx >= 0, idx, m)
     valid = box_valid[row]
     track_id = np.where(idx >= 0, ids0[np.maximum(idx, 0)] if m else -1, -1).astype(np.int32)
     if exclude_boxes_tm1 is not None and len(exclude_boxes_tm1):
-        excluded = (idx < 0) & (points_in_boxes(p, exclude_boxes_tm1, box_margin) >= 0)
+        excluded = (idx < 0) & (points_in_boxes(p, grow_boxes(exclude_boxes_tm1, box_margin)) >= 0)
         valid = valid & ~excluded
 
     moved = p @ rot[m].T + trans[m]
