@@ -127,21 +127,21 @@ def _format_labels(df: pd.DataFrame, columns: list[str], precision: int) -> str:
     if missing:
         raise ValueError(f"label DataFrame lacks columns {missing}")
     cols = columns + (["score"] if "score" in df.columns else [])
-    parts: list[NDArray[np.str_]] = []
+    values: list[list[object]] = []
+    formats: list[str] = []
     for c in cols:
         v = df[c].to_numpy()
         if c == "type":
-            parts.append(v.astype(str))
+            values.append(v.astype(str).tolist())
+            formats.append("%s")
         elif c in _INT_COLUMNS:
-            parts.append(np.char.mod("%d", v.astype(np.int64)))
+            values.append(v.astype(np.int64).tolist())
+            formats.append("%d")
         else:
-            parts.append(np.char.mod(f"%.{precision}f", v.astype(np.float64)))
-    if not parts or len(df) == 0:
-        return ""
-    lines = parts[0]
-    for p in parts[1:]:
-        lines = np.char.add(np.char.add(lines, " "), p)
-    return "\n".join(lines.tolist()) + "\n"
+            values.append(v.astype(np.float64).tolist())
+            formats.append(f"%.{precision}f")
+    fmt = " ".join(formats) + "\n"
+    return "".join([fmt % row for row in zip(*values, strict=True)])
 
 
 def read_tracking_labels(path: str | Path) -> pd.DataFrame:
