@@ -90,7 +90,7 @@ def write_sequence(job: SequenceJob, progress: Progress | None = None) -> str:
         return name
     write_calib(train / "calib" / f"{name}.txt", world.calib, style="tracking")
     if world.ego_known:
-        world_SE3_imu = world.world_SE3_lidar @ np.linalg.inv(world.calib.lidar_SE3_imu.as_matrix())
+        world_SE3_imu = world.world_SE3_lidar @ world.calib.lidar_SE3_imu.as_matrix()
         write_oxts(
             train / "oxts" / f"{name}.txt",
             world_SE3_imu_to_oxts(world_SE3_imu, *ORIGIN_LAT_LON_ALT, dt=job.config.dt),
