@@ -59,7 +59,8 @@ class GTSampling:
     within ``ground_margin_m`` of the footprint's circumscribed circle (kept when fewer than
     ``ground_min_points``). ``occlusion``: through a range image (``range_az_deg`` x ``range_el_deg``
     cells) drop scene points behind a pasted object and pasted points behind anything nearer by more
-    than ``occlusion_tolerance_m``. ``max_objects`` caps the pasted objects per pair.
+    than ``occlusion_tolerance_m``; an object left with fewer than ``min_points`` visible points at t-1
+    is not pasted. ``max_objects`` caps the pasted objects per pair.
     """
 
     name: ClassVar[str] = "gt_sampling"

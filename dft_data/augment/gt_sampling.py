@@ -207,9 +207,32 @@ class GTSampler:
         ego = pair.lidar_t_SE3_lidar_tm1 or SE3.identity()
         b2 = transform_boxes(ego, moved) if k else moved
         kept = accept_greedy(b1, b2, pair.boxes1, pair.boxes2)
+        if len(kept) and cfg.occlusion:
+            # Objects left with fewer than min_points visible points at t-1 are not pasted; the others
+            # only gain visibility without them, so one more pass is final.
+            visible = self._visible_counts(pair, cand, b1[kept], b2[kept], kept)
+            kept = kept[visible >= max(cfg.min_points, 1)]
         if len(kept) == 0:
             return pair
         return self._paste(pair, cand, b1[kept], b2[kept], kept)
+
+    def _visible_counts(
+        self,
+        pair: AugmentedPair,
+        cand: _Candidates,
+        b1: NDArray[np.float64],
+        b2: NDArray[np.float64],
+        kept: NDArray[np.int64],
+    ) -> NDArray[np.int64]:
+        """Points (A,) of each candidate visible at t-1 through the range image."""
+        cfg = self.config
+        local1, own1 = self._gather(cand.entry1[kept])
+        p1 = _transform_local(local1, own1, box_poses(b1))
+        scene = pair.points1[points_in_boxes(pair.points1, b1) < 0, :3]
+        _, vis = occlusion_keep(
+            scene, p1, own1, cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m
+        )
+        return np.bincount(own1[vis], minlength=len(kept))
 
     def _gather(self, entries: NDArray[np.int64]) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """Concatenated box-local points (P, 4) of database rows ``entries`` and their owner (P,)."""

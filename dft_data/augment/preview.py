@@ -20,13 +20,13 @@ from dft_data.geometry import bev_corners, points_in_boxes  # noqa: E402
 def save_preview(
     path: str | Path, pair: AugmentedPair, title: str = "", extent_m: float = 50.0, max_arrows: int = 400
 ) -> None:
-    """Write a BEV PNG of ``pair``: frame t-1 points grey, frame t points blue, scene boxes of t-1 / t
-    solid / dashed black, pasted boxes red / orange, flow arrows (green) from object points of t-1.
+    """Write a BEV PNG of ``pair``: frame t-1 points dark grey over frame t points blue, scene boxes of
+    t-1 / t solid / dashed black, pasted boxes red / orange, flow arrows (green) from object points of t-1.
     The arrow subsample is every k-th object point (deterministic)."""
     fig, ax = plt.subplots(figsize=(9, 9), dpi=100)
-    for pts, color in ((pair.points1, "0.55"), (pair.points2, "tab:blue")):
+    for pts, color in ((pair.points2, "tab:blue"), (pair.points1, "0.3")):
         near = (np.abs(pts[:, 0]) < extent_m) & (np.abs(pts[:, 1]) < extent_m)
-        ax.scatter(pts[near, 0], pts[near, 1], s=0.15, c=color, linewidths=0, alpha=0.6)
+        ax.scatter(pts[near, 0], pts[near, 1], s=0.15, c=color, linewidths=0, alpha=0.5)
     pasted1 = pair.pasted1 if pair.pasted1 is not None else np.zeros(len(pair.boxes1), dtype=bool)
     pasted2 = pair.pasted2 if pair.pasted2 is not None else np.zeros(len(pair.boxes2), dtype=bool)
     for boxes, pasted, style, hot in (
