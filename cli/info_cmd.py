@@ -33,11 +33,15 @@ def _sequence_table(report: RootReport) -> Table:
     table.add_column("calib")
     table.add_column("label rows", justify="right", footer=f"{total['rows']:,}")
     table.add_column("tracks", justify="right", footer=f"{total['tracks']:,}")
+    checked = sum(s.boxes_checked for s in seqs)
+    table.add_column("boxes with points", justify="right",
+                     footer=f"{sum(s.boxes_with_points for s in seqs):,}/{checked:,}" if checked else "-")
     for s in seqs:
         table.add_row(
             s.seq, f"{s.frames:,}", f"{s.scans:,}", frame_ranges(s.missing_scans) or "-",
             "-" if s.oxts_frames is None else f"{s.oxts_frames:,}", "yes" if s.has_calib else "no",
             f"{s.label_rows:,}", f"{s.tracks:,}",
+            f"{s.boxes_with_points:,}/{s.boxes_checked:,}" if s.boxes_checked else "-",
         )
     return table
 
@@ -67,17 +71,22 @@ def info(
     root: Annotated[Path, typer.Argument(help="KITTI tracking root: ROOT/<subset>/... or the folders.")],
     subset: Annotated[str, typer.Option(help="training or testing (nested layout only).")] = "training",
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write the report as JSON.")] = None,
+    box_check_frames: Annotated[int, typer.Option(
+        help="Labelled frames a sequence whose scan points are checked against their boxes (0: off, -1: all)."
+    )] = 10,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
-    """Validate a root (malformed files, missing scans, scan / label / calib / oxts mismatches) and print a
-    summary. Exit code 2 when a file is malformed, 1 when parts disagree, 0 otherwise."""
+    """Validate a root (malformed files, missing scans, scan / label / calib / oxts mismatches, labelled boxes
+    without scan points) and print a summary. Exit code 2 when a file is malformed, 1 when parts disagree,
+    0 otherwise."""
     with input_errors():
         tracking = TrackingRoot(root, subset=subset)
         seqs = tracking.sequences()
         columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn())
         with Progress(*columns, console=console, transient=True, disable=not progress) as bar:
             task = bar.add_task("checking sequences", total=len(seqs))
-            report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task))
+            report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task),
+                                            box_check_frames=box_check_frames)
         layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
         console.print(f"KITTI tracking root [bold]{report.root}[/], layout {layout}", highlight=False)
         if report.sequences:

@@ -3,6 +3,7 @@ written with the project's own writers and on the real label-only root."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,8 @@ def make_root(
     missing: dict[str, list[int]] | None = None, oxts: bool = True, seed: int = 0,
 ) -> Path:
     """A small KITTI tracking root: per sequence two tracked cars driving ahead and a DontCare row per
-    frame, 60-point scans (half of them on the cars), oxts of a straight 10 m/s drive, the real calib."""
+    frame, 60-point scans (half on the cars, half on the ground), oxts of a straight 10 m/s drive and
+    the real calibration of sequence 0000."""
     frames = frames if frames is not None else {"0000": 12, "0001": 10}
     missing = missing or {}
     part = base / "training" if nested else base
@@ -45,7 +47,7 @@ def make_root(
             if f in missing.get(seq, []):
                 continue
             on_cars = np.concatenate([b[:3] + rng.uniform(-0.4, 0.4, (15, 3)) for b in boxes])
-            background = rng.uniform(-40, 40, (30, 3)) * [1, 1, 0.05]
+            background = np.column_stack([rng.uniform(-40, 40, (30, 2)), np.full(30, -1.75)])  # ground
             pts = np.column_stack([np.vstack([on_cars, background]), rng.uniform(0, 1, 60)])
             write_velodyne(part / "velodyne" / seq / f"{f:06d}.bin", pts)
         write_tracking_labels(part / "label_02" / f"{seq}.txt", pd.concat(rows, ignore_index=True))
@@ -202,3 +204,21 @@ def test_validate_mismatches(tmp_path: Path) -> None:
     report = validate_tracking_root(TrackingRoot(base))
     assert report.count("error") == 0 and report.exit_code == 1
     assert report.sequences[0].frames == 16
+
+
+def test_box_check_catches_a_wrong_calibration(tmp_path: Path) -> None:
+    base = make_root(tmp_path, frames={"0004": 30})
+    report = validate_tracking_root(TrackingRoot(base))
+    s = report.sequences[0]
+    assert (s.boxes_checked, s.boxes_with_points) == (20, 20)  # 10 frames of 2 boxes
+    assert validate_tracking_root(TrackingRoot(base), box_check_frames=-1).sequences[0].boxes_checked == 60
+    # Labels written with one calibration, checked with another that shifts the lidar by 8 m.
+    calib = read_calib(REAL_CALIB)
+    shifted = calib.Tr_velo_to_cam.copy()
+    shifted[:, 3] += calib.Tr_velo_to_cam[:, :3] @ [8.0, 0.0, 0.0]
+    wrong = dataclasses.replace(calib, Tr_velo_to_cam=shifted)
+    write_calib(base / "training" / "calib" / "0004.txt", wrong)
+    report = validate_tracking_root(TrackingRoot(base))
+    msg = "only 0 of 20 labelled boxes hold any scan point: labels, scans and calibration disagree"
+    assert [(p.severity, p.path.name, p.message) for p in report.problems] == [("mismatch", "0004.txt", msg)]
+    assert validate_tracking_root(TrackingRoot(base), box_check_frames=0).problems == ()

@@ -21,8 +21,9 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from dft_data.errors import DftInputError
+from dft_data.geometry import points_in_boxes
 from dft_data.kitti.calib import Calib, read_calib
-from dft_data.kitti.labels import read_object_labels, read_tracking_labels
+from dft_data.kitti.labels import labels_to_lidar_boxes, read_object_labels, read_tracking_labels
 from dft_data.kitti.oxts import lidar_poses, read_oxts
 from dft_data.kitti.velodyne import read_velodyne
 
@@ -206,6 +207,8 @@ class ObjectRoot:
 
 #: Problem severities, worst first: a file that does not parse; parts that disagree; facts worth knowing.
 SEVERITIES = ("error", "mismatch", "note")
+#: The box check fails a sequence where fewer than this share of labelled boxes hold any scan point.
+MIN_BOXES_WITH_POINTS = 0.5
 
 
 @dataclass(frozen=True)
@@ -235,6 +238,8 @@ class SequenceSummary:
     tracks: int
     class_rows: dict[str, int] = field(default_factory=dict)
     class_tracks: dict[str, int] = field(default_factory=dict)
+    boxes_checked: int = 0
+    boxes_with_points: int = 0
 
 
 @dataclass(frozen=True)
@@ -262,7 +267,8 @@ class RootReport:
             "sequences": [
                 {"seq": s.seq, "frames": s.frames, "scans": s.scans, "missing_scans": list(s.missing_scans),
                  "oxts_frames": s.oxts_frames, "calib": s.has_calib, "label_rows": s.label_rows,
-                 "tracks": s.tracks, "class_rows": s.class_rows, "class_tracks": s.class_tracks}
+                 "tracks": s.tracks, "class_rows": s.class_rows, "class_tracks": s.class_tracks,
+                 "boxes_checked": s.boxes_checked, "boxes_with_points": s.boxes_with_points}
                 for s in self.sequences
             ],
             "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
@@ -326,7 +332,33 @@ def _first_line_at_or_beyond(path: Path, df: pd.DataFrame, limit: int) -> tuple[
     return _label_line_numbers(path)[i], int(df["frame"].iloc[i])
 
 
-def _validate_sequence(root: TrackingRoot, seq: str, problems: list[Problem]) -> SequenceSummary:
+def _box_check(
+    root: TrackingRoot, seq: str, labels: pd.DataFrame, scans: list[int], max_frames: int
+) -> tuple[int, int]:
+    """(labelled boxes checked, boxes holding at least one scan point) over up to ``max_frames`` labelled
+    frames with a readable scan, evenly spread (all of them when ``max_frames < 0``)."""
+    objects = labels[labels["type"] != "DontCare"]
+    frames = sorted(set(objects["frame"].tolist()) & set(scans))
+    if max_frames >= 0 and len(frames) > max_frames:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
+    calib = root.calib(seq)
+    checked = with_points = 0
+    by_frame = objects.groupby("frame")
+    for f in frames:
+        try:
+            pts = root.read_scan(seq, f)
+        except DftInputError:  # reported as malformed already
+            continue
+        boxes = labels_to_lidar_boxes(by_frame.get_group(f), calib)
+        idx = points_in_boxes(np.asarray(pts[:, :3]), boxes)
+        checked += len(boxes)
+        with_points += int(np.count_nonzero(np.bincount(idx[idx >= 0], minlength=len(boxes))))
+    return checked, with_points
+
+
+def _validate_sequence(
+    root: TrackingRoot, seq: str, problems: list[Problem], box_check_frames: int
+) -> SequenceSummary:
     labels: pd.DataFrame | None = None
     oxts_frames: int | None = None
     calib_ok = False
@@ -380,6 +412,15 @@ def _validate_sequence(root: TrackingRoot, seq: str, problems: list[Problem]) ->
     if oxts_frames is not None and scans and scans[-1] >= oxts_frames:
         problems.append(Problem("mismatch", root.oxts_path(seq),
                                 f"{oxts_frames} oxts lines but scans up to frame {scans[-1]}"))
+    checked = with_points = 0
+    if labels is not None and calib_ok and scans and box_check_frames != 0:
+        checked, with_points = _box_check(root, seq, labels, scans, box_check_frames)
+        if checked and with_points < MIN_BOXES_WITH_POINTS * checked:
+            problems.append(Problem(
+                "mismatch", root.label_path(seq),
+                f"only {with_points} of {checked} labelled boxes hold any scan point: labels, scans and "
+                "calibration disagree",
+            ))
     class_rows: dict[str, int] = {}
     class_tracks: dict[str, int] = {}
     tracks = 0
@@ -391,16 +432,18 @@ def _validate_sequence(root: TrackingRoot, seq: str, problems: list[Problem]) ->
     return SequenceSummary(
         seq=seq, frames=frames, scans=len(scans), missing_scans=missing, oxts_frames=oxts_frames,
         has_calib=calib_ok, label_rows=0 if labels is None else len(labels), tracks=tracks,
-        class_rows=class_rows, class_tracks=class_tracks,
+        class_rows=class_rows, class_tracks=class_tracks, boxes_checked=checked,
+        boxes_with_points=with_points,
     )
 
 
 def validate_tracking_root(
-    root: TrackingRoot, on_sequence: Callable[[str], None] | None = None
+    root: TrackingRoot, on_sequence: Callable[[str], None] | None = None, box_check_frames: int = 10
 ) -> RootReport:
     """Check every sequence of a root: malformed files (errors), parts that disagree (mismatches: a label
-    frame beyond the scans or the oxts, a missing calibration, a track twice in a frame or changing type)
-    and missing scans (notes). ``on_sequence`` is called after each sequence (for a progress bar)."""
+    frame beyond the scans or the oxts, a missing calibration, a track twice in a frame or changing type,
+    fewer than half the labelled boxes of ``box_check_frames`` frames a sequence (0: none, < 0: all)
+    holding any scan point) and missing scans (notes). ``on_sequence`` is called after each sequence."""
     problems: list[Problem] = []
     for part, digits, suffix in (("label_02", 4, ".txt"), ("calib", 4, ".txt"), ("oxts", 4, ".txt")):
         folder = root.base / part
@@ -411,7 +454,7 @@ def validate_tracking_root(
                     problems.append(Problem("note", e, "ignored: not a 4-digit sequence name"))
     summaries = []
     for seq in root.sequences():
-        summaries.append(_validate_sequence(root, seq, problems))
+        summaries.append(_validate_sequence(root, seq, problems, box_check_frames))
         if on_sequence is not None:
             on_sequence(seq)
     if not summaries:
