@@ -41,6 +41,7 @@ def test_synthetic_root_with_missing_scans(tmp_path: Path) -> None:
     assert "layout nested (training/)" in out
     assert "note: " in out and "0001: 2 frame(s) without a scan: 2-3" in out
     assert "0 errors, 0 mismatches, 1 note" in out
+    assert "20/20" in out and "16/16" in out and "36/36" in out  # boxes holding scan points
 
 
 def test_malformed_file_exits_2_naming_file_and_line(tmp_path: Path) -> None:
