@@ -58,6 +58,10 @@ class ModelRunner:
         self.cfg = model.cfg
         self._cache: OrderedDict[bytes, tuple[torch.Tensor, FrameEncoding]] = OrderedDict()
 
+    def clear_cache(self) -> None:
+        """Forget the kept encodings (for timing runs)."""
+        self._cache.clear()
+
     def _encode(self, points: NDArray[np.float32]) -> tuple[torch.Tensor, FrameEncoding]:
         sel = points[select_points(points, self.cfg)]
         if sel.shape[0] < max(self.cfg.cost_k, self.cfg.flow_k, self.cfg.interp_k):

@@ -48,7 +48,7 @@ class ModelConfig:
 
     num_keypoints: int = 2048
     input_points: int = 16384
-    point_range: tuple[float, ...] = (-40.0, -40.0, -3.0, 40.0, 40.0, 1.0)
+    point_range: tuple[float, ...] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     det_channels: int = 64
     flow_channels: int = 64
