@@ -22,6 +22,8 @@ from dft_data.hardset import (
     HardsetConfig,
     draw_perturbations,
     move_points,
+    near_boxes,
+    near_boxes_reference,
     perturb_boxes,
     perturb_frame,
     rewrite_labels,
@@ -270,3 +272,26 @@ def test_rewrite_labels_round_trips_to_the_new_boxes(kitti_tracking) -> None:
     assert np.allclose(out.iloc[rows][["x1", "y1", "x2", "y2"]].to_numpy(), xyxy)
     alpha = out.iloc[rows]["ry"] - np.arctan2(out.iloc[rows]["x"], out.iloc[rows]["z"])
     assert np.allclose(np.angle(np.exp(1j * (alpha - out.iloc[rows]["alpha"]))), 0.0, atol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 8), st.sampled_from([0.25, 0.5, 1.0]))
+def test_broad_phase_matches_its_reference_and_misses_no_box_point(seed: int, m: int, cell: float) -> None:
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([rng.uniform(-30, 30, (m, 2)), rng.uniform(-1.5, 0, m)])
+    boxes = np.column_stack([centres, rng.uniform(0.3, 6, (m, 3)), rng.uniform(-4, 4, m)])
+    pts = np.column_stack([rng.uniform(-40, 40, (4000, 2)), rng.uniform(-2, 1, 4000), rng.random(4000)])
+    pts = np.concatenate([pts, np.concatenate([_cloud(rng, b, 50) for b in boxes])]).astype(np.float32)
+    near = near_boxes(pts, boxes, cell)
+    assert np.array_equal(near, near_boxes_reference(pts, boxes, cell))
+    assert np.all(near[points_in_boxes(pts, boxes) >= 0])
+    assert near.mean() < 0.9
+
+
+def test_isolated_targets_take_their_first_draw() -> None:
+    boxes = _boxes_grid(np.random.default_rng(13), 4, gap=5.0)
+    cfg = HardsetConfig()
+    fp = perturb_frame(boxes, np.ones(4, dtype=bool), np.random.default_rng(14), cfg)
+    assert np.array_equal(fp.perturbations, draw_perturbations(np.random.default_rng(14), 4, cfg))
+    assert HardsetConfig(dist="gaussian").reach == np.inf
+    assert np.isclose(HardsetConfig(dist="gaussian", clip_sigmas=2.0, sigma_trans=0.5).reach, np.sqrt(2.0))

@@ -319,7 +319,7 @@ def test_cli_writes_a_hard_set_and_reports_bad_input(world: dict[str, Path]) -> 
 
 
 def test_real_labels_label_only_keeps_every_row(kitti_tracking: Path, tmp_path: Path) -> None:
-    seqs = ["0016", "0019"]
+    seqs = ["0016", "0017"]
     make_hardset(kitti_tracking, tmp_path, seqs, HardsetConfig(), seed=0, progress=False)
     src, out = TrackingRoot(kitti_tracking), TrackingRoot(tmp_path)
     table = read_perturbations(tmp_path / "perturbations.csv")

@@ -2,6 +2,7 @@
 its points move with it, and the result is written as a complete KITTI tracking root."""
 
 from dft_data.hardset.config import DISTRIBUTIONS, HardsetConfig
+from dft_data.hardset.grid import near_boxes, near_boxes_reference
 from dft_data.hardset.labels import LEVEL1_CLIPPED_SHARE, rewrite_labels, truncation_after_move
 from dft_data.hardset.perturb import (
     FramePerturbation,
@@ -23,6 +24,8 @@ __all__ = [
     "draw_perturbations",
     "make_hardset",
     "move_points",
+    "near_boxes",
+    "near_boxes_reference",
     "perturb_boxes",
     "perturb_frame",
     "plan_sequence",

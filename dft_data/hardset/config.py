@@ -60,6 +60,13 @@ class HardsetConfig:
                 raise ValueError("DontCare rows have no box and cannot be perturbed")
             object.__setattr__(self, "classes", classes)
 
+    @property
+    def reach(self) -> float:
+        """The farthest (m) a draw can move a box centre (inf for an unclipped gaussian)."""
+        if self.dist == "uniform":
+            return self.max_trans
+        return math.inf if self.clip_sigmas is None else math.sqrt(2.0) * self.clip_sigmas * self.sigma_trans
+
     def is_target(self, label_type: str) -> bool:
         """Whether rows of this KITTI type are perturbed."""
         if label_type == "DontCare":

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dft_data.geometry import bev_intersection, box_motion, points_in_boxes, wrap_angle
+from dft_data.geometry import bev_intersection, box_poses, points_in_boxes, wrap_angle
 from dft_data.hardset.config import HardsetConfig
+from dft_data.hardset.grid import near_boxes
 
 
 def _truncated_normal(rng: np.random.Generator, n: int, clip: float | None) -> NDArray[np.float64]:
@@ -88,17 +89,29 @@ def perturb_frame(
     if len(idx) == 0:
         return FramePerturbation(pert, b.copy(), 0, 0, reduced, unmoved)
     overlapping = bev_intersection(b, b) > 0.0
+    radius = 0.5 * np.hypot(b[:, 3], b[:, 4])  # BEV bounding circles: disjoint circles, disjoint boxes
     current = b.copy()
     first = draw_perturbations(rng, len(idx), config)
+    # A target whose circle stays clear of every checked box's, however far both move, fits at once.
+    checked_pairs = ~overlapping
+    np.fill_diagonal(checked_pairs, False)
+    dist = np.hypot(b[:, None, 0] - b[None, :, 0], b[:, None, 1] - b[None, :, 1])
+    isolated = ~np.any(checked_pairs & (dist <= radius[:, None] + radius[None, :] + 2 * config.reach), axis=1)
     redraws = 0
     halvings = 0
     for k, i in enumerate(idx):
-        checked = ~overlapping[i]
-        checked[i] = False
+        if isolated[i]:
+            pert[i] = first[k]
+            current[i] = perturb_boxes(b[i], first[k])[0]
+            continue
+        checked = checked_pairs[i]
 
         def fits(p: NDArray[np.float64], i: int = i, checked: NDArray[np.bool_] = checked) -> bool:
-            inter = bev_intersection(perturb_boxes(b[i], p), current)[0]
-            return not bool(np.any((inter > 0.0) & checked))
+            cand = perturb_boxes(b[i], p)
+            near = checked & (
+                np.hypot(current[:, 0] - cand[0, 0], current[:, 1] - cand[0, 1]) <= radius + radius[i]
+            )
+            return not near.any() or not bool(np.any(bev_intersection(cand, current[near])[0] > 0.0))
 
         p = first[k]
         ok = fits(p)
@@ -151,35 +164,46 @@ def move_points(
 
     Ownership follows :func:`dft_data.geometry.points_in_boxes` with every half extent grown by ``margin``
     (m) before and after the move (faces inside, deepest box wins); a point of box j moves by
-    ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``.
+    ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``. Only the points that
+    :func:`dft_data.hardset.grid.near_boxes` finds near a box are examined; the others are in no box
+    before or after and are copied as they are.
     """
-    pts = np.asarray(points)
+    src = np.asarray(points)
     old = np.asarray(boxes_old, dtype=np.float64).reshape(-1, 7)
     new = np.asarray(boxes_new, dtype=np.float64).reshape(-1, 7)
-    out = np.array(pts, dtype=np.float32)
-    if len(old) == 0 or len(out) == 0:
-        return MovedScan(out, np.ones(len(out), dtype=bool), 0)
+    keep = np.ones(len(src), dtype=bool)
+    if len(old) == 0 or len(src) == 0:
+        return MovedScan(np.array(src, dtype=np.float32), keep, 0)
+    grow = np.array([0, 0, 0, 2 * margin, 2 * margin, 0, 0])
+    cand = np.flatnonzero(near_boxes(src, np.concatenate([old, new]) + grow))
+    pts = np.array(src[cand], dtype=np.float32)
     owner = points_in_boxes(pts, old, margin)
     changed = np.any(old != new, axis=1)
-    moving = np.append(changed, False)[owner]  # owner -1 reads the appended False
-    sel = np.flatnonzero(moving)
+    sel = np.flatnonzero(np.append(changed, False)[owner])  # owner -1 reads the appended False
     if len(sel):
-        motions = [box_motion(old[j], new[j]) for j in range(len(old))]
-        rot = np.stack([t.rotation for t in motions])
-        trans = np.stack([t.translation for t in motions])
+        pose_old, pose_new = box_poses(old), box_poses(new)
+        # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old).
+        rot = np.einsum("mij,mkj->mik", pose_new[:, :3, :3], pose_old[:, :3, :3])
+        trans = pose_new[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose_old[:, :3, 3])
         o = owner[sel]
-        p = out[sel, :3].astype(np.float64)
-        out[sel, :3] = (np.einsum("kij,kj->ki", rot[o], p) + trans[o]).astype(np.float32)
-    new_owner = points_in_boxes(out, new, margin)
+        p = pts[sel, :3].astype(np.float64)
+        pts[sel, :3] = (np.einsum("kij,kj->ki", rot[o], p) + trans[o]).astype(np.float32)
+    new_owner = points_in_boxes(pts, new, margin)
     intruder = (new_owner >= 0) & (new_owner != owner)
     # A point deepest in its own box may still lie in a neighbour that overlaps that box (pairs that
     # overlapped in the input may still do): test those pairs explicitly.
-    grown = new.copy()
-    grown[:, 3:5] += 2.0 * margin
-    both = bev_intersection(grown, grown) > 0.0
+    both = bev_intersection(new + grow, new + grow) > 0.0
     np.fill_diagonal(both, False)
     for j, k in zip(*np.nonzero(both), strict=True):
         own = np.flatnonzero((owner == j) & ~intruder)
         if len(own):
-            intruder[own[points_in_boxes(out[own], new[k : k + 1], margin) >= 0]] = True
-    return MovedScan(out[~intruder], ~intruder, len(sel))
+            intruder[own[points_in_boxes(pts[own], new[k : k + 1], margin) >= 0]] = True
+    removed = cand[intruder]
+    keep[removed] = False
+    # np.compress copies the kept rows 5x faster than a boolean row index.
+    out = np.compress(keep, src, axis=0).astype(np.float32, copy=False) if len(removed) else np.array(
+        src, dtype=np.float32
+    )
+    stay = cand[~intruder]
+    out[stay - np.searchsorted(removed, stay)] = pts[~intruder]
+    return MovedScan(out, keep, len(sel))
