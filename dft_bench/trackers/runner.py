@@ -129,11 +129,13 @@ def track_sequence(
     needs_points: bool,
     needs_gt: bool,
     on_frame: Callable[[], None] | None = None,
+    max_frames: int | None = None,
 ) -> SequenceRun:
-    """Run ``tracker`` over every frame of ``seq`` in order; outputs become label rows (camera frame)."""
+    """Run ``tracker`` over every frame of ``seq`` in order (the first ``max_frames`` if given); outputs
+    become label rows (camera frame)."""
     calib = root.calib(seq)
     make_input = sequence_inputs(root, seq, detections, needs_points, needs_gt)
-    n = root.num_frames(seq)
+    n = root.num_frames(seq) if max_frames is None else min(max_frames, root.num_frames(seq))
     seconds = 0.0
     parts = []
     for frame in range(n):
@@ -179,24 +181,28 @@ def run_tracker(
     sequences: Sequence[str],
     flow_source: FlowSource | None = None,
     progress: Any | None = None,
+    warm_up: int = 3,
 ) -> RunSummary:
     """Track every sequence and write ``OUT/<key>/data/SSSS.txt``; ``progress`` is an optional
-    (rich Progress, task id) pair advanced once per frame."""
+    (rich Progress, task id) pair advanced once per frame. A throw-away run over the first ``warm_up``
+    frames of the first sequence loads the compiled kernels before anything is timed."""
     out_dir = Path(out) / spec.key / "data"
     frames = 0
     seconds = 0.0
     source = None
     if spec.name in FLOW_TRACKERS:
         source = flow_source or make_flow_source(str(spec.flow))
-    for seq in sequences:
+    needs_points = source is not None
+    needs_gt = bool(source is not None and source.needs_gt)
+    for k, seq in enumerate(sequences):
         if not root.has_calib(seq):
             raise DftInputError(root.calib_path(seq), "calibration missing")
-        dets = load_sequence_detections(dets_dir, seq, root.calib(seq))
-        tracker = make_tracker(spec, source)
-        needs_points = source is not None
-        needs_gt = bool(source is not None and source.needs_gt)
         if needs_gt and not root.has_labels(seq):
             raise DftInputError(root.label_path(seq), "the oracle flow source needs the ground-truth labels")
+        dets = load_sequence_detections(dets_dir, seq, root.calib(seq))
+        if k == 0 and warm_up > 0:
+            track_sequence(root, seq, dets, make_tracker(spec, source), needs_points, needs_gt, None, warm_up)
+        tracker = make_tracker(spec, source)
 
         def advance() -> None:
             if progress is not None:
