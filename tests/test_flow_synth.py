@@ -1,0 +1,49 @@
+"""Flow labels on the project's synthetic world (ray-cast scans, turning cars, simulator truth)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dft_data.flow.check import check_flow
+from dft_data.flow.pipeline import FlowConfig, read_flow_npz, run_flow
+from dft_data.synth import SynthConfig, synthesize
+
+
+@pytest.fixture(scope="module")
+def synth_labels(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("synth")
+    config = SynthConfig(n_seqs=1, n_frames=6, azimuth_step_deg=0.5, n_moving_cars=10, n_parked_cars=4)
+    synthesize(base / "root", config, seed=1)
+    run_flow(base / "root", base / "tf", ["0000"], FlowConfig(), progress=False)
+    return base
+
+
+def test_transformation_matches_sim_truth_and_background_is_ego_motion(synth_labels: Path) -> None:
+    root = synth_labels / "root" / "training"
+    inbox, background = [], []
+    for f in range(5):
+        lab = read_flow_npz(synth_labels / "tf" / "0000" / f"{f:06d}.npz")
+        with np.load(root / "sim_flow" / "0000" / f"{f:06d}.npz") as z:
+            truth, tid, tvalid = z["flow"], z["track_id"], z["valid"]
+        epe = np.linalg.norm(lab["flow"] - truth, axis=1)
+        matched = lab["valid"] & (lab["track_id"] >= 0) & tvalid
+        inbox.append(epe[matched])
+        static = lab["valid"] & (lab["track_id"] < 0) & (tid < 0)
+        background.append(epe[static])
+    assert np.median(np.concatenate(inbox)) <= 0.02
+    assert np.concatenate(background).max() < 1e-3  # the oxts ego motion is the static world's motion
+
+
+def test_translation_error_grows_with_yaw_change(synth_labels: Path) -> None:
+    res = check_flow(synth_labels / "root", [synth_labels / "tf"], compare=True, progress=False)
+    obj = res.objects.pivot_table(index=["frame", "track_id"], columns="source",
+                                  values=["epe3d", "yaw_change_deg"])
+    yaw = obj[("yaw_change_deg", "transformation")].to_numpy()
+    tf, tr = obj[("epe3d", "transformation")].to_numpy(), obj[("epe3d", "translation")].to_numpy()
+    turning, straight = yaw >= 1.0, yaw < 0.25
+    assert turning.sum() >= 3 and straight.sum() >= 10
+    assert tr[turning].mean() > 3 * max(tr[straight].mean(), 0.01)
+    assert (tr[turning] > 0.02).all() and (tf[turning] < 0.02).all()
