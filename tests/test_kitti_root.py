@@ -15,6 +15,7 @@ from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import lidar_boxes_to_labels, read_tracking_labels, write_tracking_labels
 from dft_data.kitti.oxts import lidar_poses, world_SE3_imu_to_oxts, write_oxts
 from dft_data.kitti.root import ObjectRoot, TrackingRoot, frame_ranges, validate_tracking_root
+from dft_data.kitti.splits import write_seqmap
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
 REAL_CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_tracking" / "calib" / "0000.txt"
@@ -222,3 +223,19 @@ def test_box_check_catches_a_wrong_calibration(tmp_path: Path) -> None:
     msg = "only 0 of 20 labelled boxes hold any scan point: labels, scans and calibration disagree"
     assert [(p.severity, p.path.name, p.message) for p in report.problems] == [("mismatch", "0004.txt", msg)]
     assert validate_tracking_root(TrackingRoot(base), box_check_frames=0).problems == ()
+
+
+def test_seqmaps_checked(tmp_path: Path) -> None:
+    base = make_root(tmp_path)
+    write_seqmap(base / "evaluate_tracking.seqmap.training", {"0000": 12, "0001": 10})
+    assert validate_tracking_root(TrackingRoot(base)).problems == ()
+    (base / "training" / "evaluate_tracking.seqmap.val").write_text(
+        "0000 empty 000000 000012\n\n0001 empty 000000 000011\n0005 empty 000000 000010"
+    )
+    assert _problems(base) == [
+        ("mismatch", "evaluate_tracking.seqmap.val", 3, "sequence 0001: 11 frames, the root has 10"),
+        ("mismatch", "evaluate_tracking.seqmap.val", 4, "sequence 0005 is not in the root"),
+    ]
+    (base / "evaluate_tracking.seqmap.training").write_text("0000 empty 000000\n")
+    bad = ("error", "evaluate_tracking.seqmap.training", 1, "expected 'SSSS empty 000000 NNNNNN'")
+    assert bad in _problems(base)

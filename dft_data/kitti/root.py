@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 from dft_data.errors import DftInputError
 from dft_data.geometry import points_in_boxes
 from dft_data.kitti.calib import Calib, read_calib
-from dft_data.kitti.labels import labels_to_lidar_boxes, read_object_labels, read_tracking_labels
+from dft_data.kitti.labels import labels_to_lidar_boxes, read_object_labels, read_rows, read_tracking_labels
 from dft_data.kitti.oxts import lidar_poses, read_oxts
+from dft_data.kitti.splits import read_seqmap
 from dft_data.kitti.velodyne import read_velodyne
 
 TRACKING_PARTS = ("velodyne", "label_02", "calib", "oxts")
@@ -437,6 +438,29 @@ def _validate_sequence(
     )
 
 
+def seqmap_paths(root: TrackingRoot) -> list[Path]:
+    """TrackEval seqmaps (``evaluate_tracking.seqmap*``) in the root folder and, if nested, its subset."""
+    folders = [root.path] + ([root.base] if root.base != root.path else [])
+    return [p for folder in folders for p in sorted(folder.glob("evaluate_tracking.seqmap*")) if p.is_file()]
+
+
+def _check_seqmaps(root: TrackingRoot, frames: dict[str, int], problems: list[Problem]) -> None:
+    """Each seqmap must parse and list sequences of the root with their frame counts."""
+    for path in seqmap_paths(root):
+        try:
+            seqmap = read_seqmap(path)
+        except DftInputError as e:
+            problems.append(Problem("error", e.path, e.message, e.line))
+            continue
+        linenos = read_rows(path)[1]
+        for lineno, (seq, n) in zip(linenos, seqmap.items(), strict=True):
+            if seq not in frames:
+                problems.append(Problem("mismatch", path, f"sequence {seq} is not in the root", lineno))
+            elif n != frames[seq]:
+                msg = f"sequence {seq}: {n} frames, the root has {frames[seq]}"
+                problems.append(Problem("mismatch", path, msg, lineno))
+
+
 def validate_tracking_root(
     root: TrackingRoot, on_sequence: Callable[[str], None] | None = None, box_check_frames: int = 10
 ) -> RootReport:
@@ -459,5 +483,6 @@ def validate_tracking_root(
             on_sequence(seq)
     if not summaries:
         problems.append(Problem("mismatch", root.base, "no sequences found"))
+    _check_seqmaps(root, {s.seq: s.frames for s in summaries}, problems)
     return RootReport(root=root.path, base=root.base, nested=root.nested, sequences=tuple(summaries),
                       problems=tuple(problems))
