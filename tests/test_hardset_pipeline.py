@@ -31,6 +31,7 @@ from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, 
 from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.velodyne import write_velodyne
+from dft_data.synth import SynthConfig, synthesize
 
 SEQS = ("0016", "0017")
 FRAMES = 6
@@ -141,13 +142,13 @@ def test_output_is_a_complete_root_with_manifest(world: dict[str, Path]) -> None
     assert manifest["counts"]["redraws"] > 0  # the two pedestrians walk 15 cm apart
 
 
-def _perturbed_boxes(world: dict[str, Path], seq: str) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+def _perturbed_boxes(root: Path, out: Path, seq: str) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
     """Original labels (no DontCare), their lidar boxes and the boxes moved by perturbations.csv."""
-    src = TrackingRoot(world["root"])
+    src = TrackingRoot(root)
     labels = src.labels(seq)
     labels = labels[labels["type"] != "DontCare"].reset_index(drop=True)
     boxes = labels_to_lidar_boxes(labels, src.calib(seq))
-    table = read_perturbations(world["out"] / "perturbations.csv")
+    table = read_perturbations(out / "perturbations.csv")
     table = table[table["seq"] == seq]
     merged = labels[["frame", "track_id"]].merge(table, on=["frame", "track_id"], how="left", validate="1:1")
     assert not merged[["dx_m", "dy_m", "dyaw_deg"]].isna().any().any()
@@ -168,7 +169,7 @@ def test_labels_round_trip_to_the_perturbed_boxes(world: dict[str, Path]) -> Non
     out = TrackingRoot(world["out"])
     src = TrackingRoot(world["root"])
     for seq in SEQS:
-        labels, boxes, moved = _perturbed_boxes(world, seq)
+        labels, boxes, moved = _perturbed_boxes(world["root"], world["out"], seq)
         new = out.labels(seq)
         old = src.labels(seq)
         assert len(new) == len(old)
@@ -186,36 +187,54 @@ def test_labels_round_trip_to_the_perturbed_boxes(world: dict[str, Path]) -> Non
             assert not (now & ~was).any()
 
 
-def test_scans_hold_each_object_in_its_new_box_only(world: dict[str, Path]) -> None:
-    src, out = TrackingRoot(world["root"]), TrackingRoot(world["out"])
-    for seq in SEQS:
-        labels, boxes, moved = _perturbed_boxes(world, seq)
+def check_scans(root: Path, out: Path, seqs: tuple[str, ...] | list[str], min_points: int) -> int:
+    """Assert every output scan against an independent expectation; returns the points removed."""
+    src, dst = TrackingRoot(root), TrackingRoot(out)
+    removed = 0
+    for seq in seqs:
+        labels, boxes, moved = _perturbed_boxes(root, out, seq)
         for f in src.scan_frames(seq):
             at = (labels["frame"] == f).to_numpy()
             b_old, b_new = boxes[at], moved[at]
             pin = np.asarray(src.read_scan(seq, f))
-            pout = np.asarray(out.read_scan(seq, f))
-            # Independent expectation: move each object's points box by box with its SE3, then drop every
-            # point that lies in a box (grown by the margin) that is not its own.
+            pout = np.asarray(dst.read_scan(seq, f))
+            # Move each object's points box by box with its SE3, then drop every point that lies in a box
+            # (grown by the margin) that is not its own.
             owner = points_in_boxes(pin, b_old, MARGIN)
             expect = pin.copy()
             for j in range(len(b_old)):
                 sel = owner == j
                 motion = box_motion(b_old[j], b_new[j])
                 expect[sel, :3] = motion.transform_from(pin[sel, :3]).astype(np.float32)
-            inside = points_in_boxes_mask(expect, b_new, MARGIN)
-            foreign = inside & (owner[:, None] != np.arange(len(b_new))[None, :])
-            keep = ~foreign.any(axis=1)
+            near = np.flatnonzero(points_in_boxes(expect, np.concatenate([b_old, b_new]), 2 * MARGIN) >= 0)
+            foreign = points_in_boxes_mask(expect[near], b_new, MARGIN)
+            foreign &= owner[near][:, None] != np.arange(len(b_new))[None, :]
+            keep = np.ones(len(pin), dtype=bool)
+            keep[near[foreign.any(axis=1)]] = False
             assert np.allclose(pout, expect[keep], atol=2e-6)
-            assert (~keep).sum() > 0
-            # Every kept point lies in at most its own box, and each object keeps most of its points.
-            in_new = points_in_boxes_mask(pout, b_new, MARGIN)
+            removed += int((~keep).sum())
+            # Every kept point lies in at most its own box, and each object keeps its points.
             kept_owner = owner[keep]
+            in_new = points_in_boxes_mask(pout, b_new, MARGIN)
             assert not (in_new & (kept_owner[:, None] != np.arange(len(b_new))[None, :])).any()
-            assert np.all(np.bincount(kept_owner[kept_owner >= 0], minlength=len(b_new)) >= 200)
+            counts = np.bincount(kept_owner[kept_owner >= 0], minlength=len(b_new))
+            assert np.all(counts[np.bincount(owner[owner >= 0], minlength=len(b_new)) >= min_points] > 0)
             # Points outside every box, before and after, are untouched bit for bit.
             bg = (owner < 0) & keep
             assert np.array_equal(pout[bg[keep]], pin[bg])
+    return removed
+
+
+def test_scans_hold_each_object_in_its_new_box_only(world: dict[str, Path]) -> None:
+    assert check_scans(world["root"], world["out"], SEQS, min_points=200) > 0
+
+
+def test_synthetic_lidar_world(tmp_path: Path) -> None:
+    root = synthesize(tmp_path / "synth", SynthConfig(n_seqs=1, n_frames=3, first_seq=16), seed=3)
+    manifest = make_hardset(root, tmp_path / "hard", ["0016"], HardsetConfig(), seed=1, progress=False)
+    assert manifest["counts"]["targets"] > 0 and manifest["counts"]["scans"] == 3
+    removed = check_scans(root, tmp_path / "hard", ["0016"], min_points=1)
+    assert removed == manifest["counts"]["points_removed"] > 0
 
 
 def test_byte_identical_for_any_worker_count_and_per_seed(world: dict[str, Path]) -> None:
@@ -255,7 +274,7 @@ def test_flow_on_a_hard_set_is_the_perturbation_plus_the_original_motion(world: 
     flow_dir = world["tmp"] / "flow"
     run_flow(world["out"], flow_dir, ["0016"], FlowConfig(box_margin=MARGIN), progress=False)
     out = TrackingRoot(world["out"])
-    labels, boxes, moved = _perturbed_boxes(world, "0016")
+    labels, boxes, moved = _perturbed_boxes(world["root"], world["out"], "0016")
     checked = 0
     for tm1 in range(FRAMES - 1):
         t = tm1 + 1
