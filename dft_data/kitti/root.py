@@ -467,7 +467,8 @@ def validate_tracking_root(
     """Check every sequence of a root: malformed files (errors), parts that disagree (mismatches: a label
     frame beyond the scans or the oxts, a missing calibration, a track twice in a frame or changing type,
     fewer than half the labelled boxes of ``box_check_frames`` frames a sequence (0: none, < 0: all)
-    holding any scan point) and missing scans (notes). ``on_sequence`` is called after each sequence."""
+    holding any scan point, seqmaps naming absent sequences or other frame counts) and missing scans
+    (notes). ``on_sequence`` is called after each sequence."""
     problems: list[Problem] = []
     for part, digits, suffix in (("label_02", 4, ".txt"), ("calib", 4, ".txt"), ("oxts", 4, ".txt")):
         folder = root.base / part
