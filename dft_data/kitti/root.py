@@ -7,6 +7,8 @@ a sequence is any 4-digit name found in one of the folders, and frames without a
 :meth:`TrackingRoot.missing_scans`, never a crash.
 
 Object layout: ``ROOT/training/{velodyne,label_2,calib}/NNNNNN.*`` (or those folders directly under ROOT).
+
+:func:`validate_tracking_root` checks a whole tracking root for ``dft info``.
 """
 
 from __future__ import annotations
