@@ -152,7 +152,8 @@ def car_mesh(l: float, w: float, h: float, inset: float, van: bool = False) -> M
     """A car-like shape in its box (l, w, h): body, sloped cabin (glass), four wheels."""
     hl, hw, hh = l / 2 - inset, w / 2 - inset, h / 2 - inset
     zb = -h / 2 + inset
-    wheel_r = min(0.34, 0.2 * h)
+    wheel_r = min(0.34, 0.2 * h, 0.25 * hl)
+    wheel_w = min(0.22, hw)
     body_lo = zb + 0.55 * wheel_r
     body_hi = -h / 2 + (0.75 if van else 0.52) * h
     body = cuboid((-hl, -hw, body_lo), (hl, hw, body_hi))
@@ -175,7 +176,7 @@ def car_mesh(l: float, w: float, h: float, inset: float, van: bool = False) -> M
         ]
     )
     wheels = [
-        wheel((sx * 0.68 * hl, sy * (hw - 0.12), zb + wheel_r), wheel_r, 0.22)
+        wheel((sx * min(0.68 * hl, hl - wheel_r), sy * (hw - wheel_w / 2), zb + wheel_r), wheel_r, wheel_w)
         for sx in (-1, 1)
         for sy in (-1, 1)
     ]
