@@ -30,7 +30,8 @@ class FlowSource(Protocol):
     """Flow of selected points of frame t-1 into frame t."""
 
     name: str
-    needs_gt: bool
+    needs_gt: bool  # reads prev.gt / cur.gt (labelled boxes)
+    needs_target_scan: bool  # reads cur.points (the scan of frame t)
 
     def flow(
         self,
@@ -50,6 +51,7 @@ class OracleFlow:
 
     name = "oracle"
     needs_gt = True
+    needs_target_scan = False
 
     def __init__(self, method: str = "transformation") -> None:
         from dft_data.flow.labels import compute_flow
@@ -99,6 +101,7 @@ class IcpFlow:
 
     name = "icp"
     needs_gt = False
+    needs_target_scan = True
 
     def __init__(self, config: IcpConfig | None = None) -> None:
         self.config = config or IcpConfig()
@@ -154,6 +157,7 @@ class ModelFlow:
 
     name = "model"
     needs_gt = False
+    needs_target_scan = True
 
     def __init__(self, model: Any | None = None) -> None:
         if model is None:

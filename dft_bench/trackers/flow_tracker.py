@@ -123,11 +123,13 @@ class FlowBoxTracker(ABC):
         the box each point is in (P,); and which boxes had points to move them (T,)."""
 
     def predict(self, prev: FrameInput, cur: FrameInput) -> NDArray[np.float64]:
-        """The live tracks' boxes of frame t-1 carried to frame t (T, 7)."""
+        """The live tracks' boxes of frame t-1 carried to frame t (T, 7); by the ego motion alone (or not at
+        all) when a scan the flow source needs is missing."""
         boxes = self.boxes
         ego = cur.lidar_t_SE3_lidar_tm1
         fallback = transform_boxes(ego, boxes) if ego is not None else boxes.copy()
-        if prev.points is None or len(boxes) == 0:
+        no_target = cur.points is None and self.flow_source.needs_target_scan
+        if prev.points is None or no_target or len(boxes) == 0:
             return fallback
         point_index, box_index = in_box_points(prev.points, boxes)
         if len(point_index) == 0:
