@@ -200,7 +200,7 @@ def test_real_object_labels(kitti_object: Path, tmp_path: Path) -> None:
     first = df.iloc[0][["h", "w", "l", "x", "y", "z", "ry"]].tolist()
     assert first == [2.85, 2.63, 12.34, 0.47, 1.49, 69.44, -1.56]
     for f in root.frames():
-        write_object_labels(tmp_path / f"{f}.txt", root.labels(f))
+        write_object_labels(tmp_path / f"{f}.txt", root.labels(f), precision=2)  # KITTI's own precision
         _assert_labels_close(read_object_labels(tmp_path / f"{f}.txt"), root.labels(f), tol=1e-9)
 
 
@@ -210,7 +210,7 @@ def test_object_labels_score_and_errors(tmp_path: Path) -> None:
     df = read_object_labels(p)
     assert df["type"].tolist() == ["Person_sitting"] and df["score"].tolist() == [0.75]
     assert df["truncated"].tolist() == [0.25]
-    write_object_labels(tmp_path / "b.txt", df, precision=6)
+    write_object_labels(tmp_path / "b.txt", df)
     _assert_labels_close(read_object_labels(tmp_path / "b.txt"), df)
     p.write_text("Car 0 0 0 1 2 3 4 1 1 1 1 1 1\n")
     with pytest.raises(DftInputError, match="15 or 16 columns") as e:

@@ -161,8 +161,8 @@ def read_object_labels(path: str | Path) -> pd.DataFrame:
     return _parse_labels(path, OBJECT_COLUMNS, OBJECT_TYPES)
 
 
-def write_object_labels(path: str | Path, df: pd.DataFrame, precision: int = 2) -> None:
-    """Write object labels atomically (KITTI writes 2 decimals; ``precision=6`` for exact round trips)."""
+def write_object_labels(path: str | Path, df: pd.DataFrame, precision: int = 6) -> None:
+    """Write object labels atomically (6 decimals round-trip to 5e-7; KITTI's own files use 2)."""
     write_text(path, _format_labels(df, OBJECT_COLUMNS, precision))
 
 
