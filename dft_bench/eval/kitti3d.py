@@ -105,10 +105,6 @@ class ScoredSequence:
     gt_lidar: NDArray[np.float64] | None
     trk_lidar: NDArray[np.float64] | None
 
-    def similarity(self, gt_index: NDArray[np.int64], trk_index: NDArray[np.int64]) -> NDArray[np.float64]:
-        """Similarity (G, T) of the selected ground-truth and tracker rows."""
-        return self.frame_similarities([gt_index], [trk_index])[0]
-
     def frame_similarities(
         self, gt_groups: list[NDArray[np.int64]], trk_groups: list[NDArray[np.int64]]
     ) -> list[NDArray[np.float64]]:
@@ -138,13 +134,6 @@ class ScoredSequence:
                 i += len(g)
                 j += len(k)
         return out
-
-    def with_tracker_rows(self, keep: NDArray[np.bool_]) -> ScoredSequence:
-        """The same sequence with only the tracker rows in ``keep`` (T,)."""
-        return ScoredSequence(
-            self.seq, self.num_frames, self.sim, self.gt, self.trk.take(keep), self.gt_image,
-            self.trk_image[keep], self.gt_lidar, None if self.trk_lidar is None else self.trk_lidar[keep],
-        )
 
 
 def scored_sequence(

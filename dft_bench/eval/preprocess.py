@@ -17,6 +17,7 @@ dict, which its metrics consume. With the 2D IoU and threshold 0.5 this is exact
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -60,27 +61,60 @@ def _relabel(ids: list[NDArray[np.int64]]) -> tuple[list[NDArray[np.int64]], int
     return [np.searchsorted(present, i).astype(np.int64) for i in ids], int(present.size)
 
 
+@dataclass(frozen=True)
+class FrameSimilarities:
+    """Each frame's rows of the classes (ground truth incl. distractors, tracker), file order, and their
+    similarity (G_t, T_t)."""
+
+    gt_groups: list[NDArray[np.int64]]
+    trk_groups: list[NDArray[np.int64]]
+    sims: list[NDArray[np.float64]]
+
+
+def _selections(
+    scored: ScoredSequence, rules: Sequence[ClassRule]
+) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]]]:
+    gt, trk = scored.gt, scored.trk
+    gt_sel = [np.isin(gt.type, (*r.types, *r.distractors)) & (gt.track_id >= 0) for r in rules]
+    trk_sel = [np.isin(trk.type, r.types) & (trk.track_id >= 0) for r in rules]
+    return gt_sel, trk_sel
+
+
+def frame_similarities(scored: ScoredSequence, rules: Sequence[ClassRule]) -> FrameSimilarities:
+    """Similarities of every frame, computed once for the rows of all the classes."""
+    gt_sel, trk_sel = _selections(scored, rules)
+    n = scored.num_frames
+    gt_groups = _frame_groups(scored.gt.frame, np.logical_or.reduce(gt_sel), n)
+    trk_groups = _frame_groups(scored.trk.frame, np.logical_or.reduce(trk_sel), n)
+    return FrameSimilarities(gt_groups, trk_groups, scored.frame_similarities(gt_groups, trk_groups))
+
+
 def preprocess_sequence(
-    scored: ScoredSequence, rules: Sequence[ClassRule], cfg: EvalConfig
+    scored: ScoredSequence,
+    rules: Sequence[ClassRule],
+    cfg: EvalConfig,
+    frames: FrameSimilarities | None = None,
+    keep: NDArray[np.bool_] | None = None,
 ) -> list[dict[str, Any]]:
     """TrackEval's preprocessed data dicts of one sequence, one per class rule (see the module docstring).
 
-    Each frame's similarity is computed once for the rows of all the classes and sliced per class."""
-    gt, trk, n = scored.gt, scored.trk, scored.num_frames
-    gt_sel = [np.isin(gt.type, (*r.types, *r.distractors)) & (gt.track_id >= 0) for r in rules]
-    trk_sel = [np.isin(trk.type, r.types) & (trk.track_id >= 0) for r in rules]
-    gt_groups = _frame_groups(gt.frame, np.logical_or.reduce(gt_sel), n)
-    trk_groups = _frame_groups(trk.frame, np.logical_or.reduce(trk_sel), n)
+    ``frames``: the :func:`frame_similarities` of these rules, if already computed; ``keep`` (T,): score
+    only these tracker rows (as if the others were not in the file)."""
+    gt, n = scored.gt, scored.num_frames
+    frames = frames or frame_similarities(scored, rules)
+    gt_sel, trk_sel = _selections(scored, rules)
     dc_groups = _frame_groups(gt.frame, gt.type == "dontcare", n)
     occluded = (gt.occlusion > cfg.max_occlusion + _EPS) | (gt.truncation > cfg.max_truncation + _EPS)
     ignored = [~np.isin(gt.type, r.types) | occluded for r in rules]
     out = [_Frames() for _ in rules]
-    sims = scored.frame_similarities(gt_groups, trk_groups)
     for t in range(n):
-        g_all, k_all, sim_all = gt_groups[t], trk_groups[t], sims[t]
-        for c, frames in enumerate(out):
+        g_all, k_all, sim_all = frames.gt_groups[t], frames.trk_groups[t], frames.sims[t]
+        if keep is not None:
+            kept = keep[k_all]
+            k_all, sim_all = k_all[kept], sim_all[:, kept]
+        for c, lists in enumerate(out):
             gm, km = gt_sel[c][g_all], trk_sel[c][k_all]
-            _frame(scored, cfg, g_all[gm], k_all[km], sim_all[gm][:, km], dc_groups[t], ignored[c], frames)
+            _frame(scored, cfg, g_all[gm], k_all[km], sim_all[gm][:, km], dc_groups[t], ignored[c], lists)
     return [f.data(scored.seq, n) for f in out]
 
 

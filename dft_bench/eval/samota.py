@@ -29,7 +29,7 @@ from scipy.optimize import linear_sum_assignment
 from dft_bench.eval.config import ClassRule, EvalConfig
 from dft_bench.eval.data import TrackRows
 from dft_bench.eval.kitti3d import ScoredSequence
-from dft_bench.eval.preprocess import preprocess_sequence
+from dft_bench.eval.preprocess import frame_similarities, preprocess_sequence
 
 SAMOTA_FIELDS = ("sAMOTA", "AMOTA", "AMOTP")
 _EPS = float(np.finfo("float").eps)
@@ -94,11 +94,12 @@ def samota_scores(
     """``{"COMBINED_SEQ": {"sAMOTA", "AMOTA", "AMOTP"}}`` (fractions) of one class over the sequences,
     which must carry 3D IoU similarity."""
     clear = trackeval.metrics.CLEAR({"THRESHOLD": cfg.samota_iou, "PRINT_CONFIG": False})
-    averaged = {}
+    averaged, frames = {}, {}
     for s, sc in sequences.items():
         mean = track_mean_scores(sc.trk, rule)
         averaged[s] = (replace(sc, trk=replace(sc.trk, score=mean)), mean)
-    first = {s: preprocess_sequence(sc, [rule], cfg)[0] for s, (sc, _) in averaged.items()}
+        frames[s] = frame_similarities(averaged[s][0], [rule])
+    first = {s: preprocess_sequence(sc, [rule], cfg, frames[s])[0] for s, (sc, _) in averaged.items()}
     num_gt = sum(d["num_gt_dets"] for d in first.values())
     scores = [c for d in first.values() for c in matched_confidences(d, cfg.samota_iou)]
     totals = {"sAMOTA": 0.0, "AMOTA": 0.0, "AMOTP": 0.0}
@@ -106,12 +107,15 @@ def samota_scores(
         return {"COMBINED_SEQ": totals}
     thresholds, recalls = recall_thresholds(scores, num_gt, cfg.samota_points)
     eval_clear = type(clear).eval_sequence.__wrapped__
+    combined: dict[float, dict[str, Any]] = {}  # tied scores give the same threshold more than once
     for thr, r in zip(thresholds, recalls, strict=True):
-        res = {}
-        for s, (sc, mean) in averaged.items():
-            data = preprocess_sequence(sc.with_tracker_rows(mean >= thr), [rule], cfg)[0]
-            res[s] = eval_clear(clear, data)
-        comb = clear.combine_sequences(res)
+        if thr not in combined:
+            res = {}
+            for s, (sc, mean) in averaged.items():
+                data = preprocess_sequence(sc, [rule], cfg, frames[s], keep=mean >= thr)[0]
+                res[s] = eval_clear(clear, data)
+            combined[thr] = clear.combine_sequences(res)
+        comb = combined[thr]
         errors = comb["CLR_FN"] + comb["CLR_FP"] + comb["IDSW"]
         totals["AMOTA"] += 1.0 - errors / num_gt
         totals["sAMOTA"] += min(1.0, max(0.0, 1.0 - (errors - (1.0 - r) * num_gt) / (r * num_gt)))

@@ -1,0 +1,132 @@
+"""On the 21 real KITTI label sequences: ``--sim 2d`` equals TrackEval's own Kitti2DBox run exactly; ground
+truth against itself scores 100 in every mode; the batched 3D similarity equals per-frame IoU calls."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trackeval
+
+from dft_bench.eval import EvalConfig, evaluate
+from dft_bench.eval.data import read_tracking_file, sequence_lengths
+from dft_bench.eval.kitti3d import scored_sequence
+from dft_bench.eval.perturb import perturbed_result
+from dft_data.geometry import bev_iou, iou_3d
+from dft_data.kitti.root import TrackingRoot
+
+SEED = 5
+
+
+@pytest.fixture(scope="module")
+def perturbed(kitti_tracking: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """TRACKERS_DIR with tracker ``pert``: a perturbed copy of all 21 label sequences."""
+    out = tmp_path_factory.mktemp("trackers")
+    root = TrackingRoot(kitti_tracking)
+    seqs = root.sequences()
+    lengths = sequence_lengths(root, seqs)
+    (out / "pert" / "data").mkdir(parents=True)
+    for i, s in enumerate(seqs):
+        rows = read_tracking_file(root.label_path(s), lengths[s])
+        text = perturbed_result(rows, np.random.default_rng([SEED, i]))
+        (out / "pert" / "data" / f"{s}.txt").write_text(text)
+    return out
+
+
+def _trackeval_kitti2dbox(gt_folder: Path, trackers: Path, split: str, out: Path) -> dict:
+    """TrackEval's official KITTI 2D box evaluation, every output and print switched off."""
+    off = ("USE_PARALLEL", "PRINT_RESULTS", "PRINT_CONFIG", "TIME_PROGRESS", "OUTPUT_SUMMARY", "OUTPUT_DETAILED",
+           "PLOT_CURVES")
+    eval_config = {**dict.fromkeys(off, False), "LOG_ON_ERROR": None}
+    dataset_config = {"GT_FOLDER": str(gt_folder), "TRACKERS_FOLDER": str(trackers), "SPLIT_TO_EVAL": split,
+                      "PRINT_CONFIG": False, "OUTPUT_FOLDER": str(out)}
+    metrics = [trackeval.metrics.HOTA(), trackeval.metrics.CLEAR({"PRINT_CONFIG": False}),
+               trackeval.metrics.Identity({"PRINT_CONFIG": False})]
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        evaluator = trackeval.Evaluator(eval_config)
+        res, _ = evaluator.evaluate([trackeval.datasets.Kitti2DBox(dataset_config)], metrics)
+    return res["Kitti2DBox"]
+
+
+def _trackeval_gt_folder(kitti_tracking: Path, tmp: Path, seqmap: str | None = None) -> Path:
+    """TrackEval's expected GT layout: label_02 (a link to the real labels) and a seqmap."""
+    gt = tmp / "gt"
+    gt.mkdir()
+    (gt / "label_02").symlink_to(kitti_tracking / "label_02", target_is_directory=True)
+    if seqmap is None:
+        shutil.copy(kitti_tracking / "evaluate_tracking.seqmap.training", gt)
+    else:
+        (gt / "evaluate_tracking.seqmap.one").write_text(seqmap)
+    return gt
+
+
+def test_2d_equals_trackeval_kitti2dbox(kitti_tracking: Path, perturbed: Path, tmp_path: Path) -> None:
+    ref = _trackeval_kitti2dbox(_trackeval_gt_folder(kitti_tracking, tmp_path), perturbed, "training",
+                                tmp_path / "te_out")["pert"]
+    ours = evaluate(kitti_tracking, perturbed, sim="2d").details["pert"]
+    assert len(ours["car"]) == 22  # 21 sequences and the combination
+    compared = 0
+    for cls in ("car", "pedestrian"):
+        for seq, by_metric in ours[cls].items():
+            for metric, fields in by_metric.items():
+                for field, value in fields.items():
+                    expected = ref[seq][cls][metric][field]
+                    np.testing.assert_array_equal(value, expected, err_msg=f"{cls} {seq} {field}")
+                    compared += 1
+    assert compared > 1500  # ~43 fields x 22 x 2
+    comb = ours["car"]["COMBINED_SEQ"]
+    # The perturbation is felt everywhere: misses, false positives, id switches.
+    assert comb["CLEAR"]["CLR_FN"] > 1000 and comb["CLEAR"]["CLR_FP"] > 500 and comb["CLEAR"]["IDSW"] > 10
+    assert 0.5 < np.mean(comb["HOTA"]["HOTA"]) < 0.9
+
+
+def test_unknown_type_crashes_trackeval_not_us(kitti_tracking: Path, tmp_path: Path) -> None:
+    gt = _trackeval_gt_folder(kitti_tracking, tmp_path, "0016 empty 000000 000209\n")
+    trackers = tmp_path / "trackers"
+    (trackers / "bus" / "data").mkdir(parents=True)
+    text = (kitti_tracking / "label_02" / "0016.txt").read_text()
+    bus = "3 999 Bus 0 0 -1.5 600 170 700 230 1.5 2.5 11 2 1.6 15 0\n"
+    (trackers / "bus" / "data" / "0016.txt").write_text(text + bus)
+    with pytest.raises(trackeval.utils.TrackEvalException):
+        _trackeval_kitti2dbox(gt, trackers, "one", tmp_path / "te_out")
+    with_bus = evaluate(kitti_tracking, trackers, sequences=["0016"]).summary["bus"]
+    (trackers / "bus" / "data" / "0016.txt").write_text(text)
+    assert with_bus == evaluate(kitti_tracking, trackers, sequences=["0016"]).summary["bus"]
+
+
+@pytest.mark.parametrize("sim", ["2d", "bev", "3d"])
+def test_ground_truth_against_itself_scores_100(kitti_tracking: Path, tmp_path: Path, sim: str) -> None:
+    seqs = ["0012", "0016", "0017"]
+    (tmp_path / "gt_copy" / "data").mkdir(parents=True)
+    for s in seqs:
+        shutil.copy(kitti_tracking / "label_02" / f"{s}.txt", tmp_path / "gt_copy" / "data")
+    cfg = EvalConfig(sim=sim, classes=("car", "pedestrian", "cyclist"),
+                     metrics=("hota", "clear", "identity", "samota"))
+    res = evaluate(kitti_tracking, tmp_path, sequences=seqs, config=cfg)
+    for cls, fields in res.summary["gt_copy"].items():
+        for name, value in fields.items():
+            assert value == pytest.approx(0 if name == "IDSW" else 100, abs=1e-6), (cls, name)
+        assert res.per_sequence["gt_copy"][cls]["0016"]["GT_Dets"] > 0
+
+
+def test_batched_similarity_equals_per_frame_iou(kitti_tracking: Path, perturbed: Path) -> None:
+    root = TrackingRoot(kitti_tracking)
+    n = sequence_lengths(root, ["0019"])["0019"]
+    gt = read_tracking_file(root.label_path("0019"), n)
+    trk = read_tracking_file(perturbed / "pert" / "data" / "0019.txt", n)
+    for sim, iou in (("bev", bev_iou), ("3d", iou_3d)):
+        sc = scored_sequence("0019", n, sim, gt, trk, root.calib("0019"))
+        g_groups = [np.flatnonzero((gt.frame == t) & (gt.type != "dontcare")) for t in range(n)]
+        k_groups = [np.flatnonzero(trk.frame == t) for t in range(n)]
+        batched = sc.frame_similarities(g_groups, k_groups)
+        pairs = 0
+        for g, k, got in zip(g_groups, k_groups, batched, strict=True):
+            assert got.shape == (len(g), len(k))
+            if len(g) and len(k):
+                np.testing.assert_allclose(got, iou(sc.gt_lidar[g], sc.trk_lidar[k]), rtol=0, atol=1e-9)
+                pairs += got.size
+        assert pairs > 10_000
