@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -60,9 +61,10 @@ def bench(
     split: Annotated[str, typer.Option(help="With ROOT: the named split evaluated.")] = "paper",
     seqs: Annotated[str | None, typer.Option(help="With ROOT: sequences, e.g. '16,17'.")] = None,
     seed: Annotated[int, typer.Option(help="Random seed (synthetic world, hard set, detections).")] = 0,
+    model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
     """Run every tracker x flow source on val and on its hard set; write results.json / results.md / plots."""
-    config = full_config() if full else BenchConfig()
+    config = replace(full_config() if full else BenchConfig(), with_model=model)
     result = _run(out, root, config, seed, split, seqs, dets)
     console.print(_summary_table(result))
     for note in result.notes:
