@@ -131,6 +131,7 @@ def test_empty_and_blank_lines(tmp_path: Path) -> None:
         (GOOD + GOOD.replace("0 1 Car", "0.5 1 Car"), 2, "frame must be an integer"),
         (GOOD + GOOD.replace("0 1 Car", "-2 1 Car"), 2, "frame must be >= 0"),
         (GOOD.replace("0 1 Car", "0 1.5 Car"), 1, "track_id"),
+        (GOOD + GOOD.replace("0 1 Car", "1e30 1 Car"), 2, "frame must be an integer"),
     ],
 )
 def test_bad_tracking_labels(tmp_path: Path, text: str, line: int, words: str) -> None:

@@ -55,20 +55,29 @@ def read_rows(path: Path, sep: str | None = None) -> tuple[list[list[str]], list
     return rows, linenos
 
 
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def float_block(path: Path, rows: list[list[str]], linenos: list[int], what: str) -> NDArray[np.float64]:
     """Parse equally long token rows (N, K) as finite float64; a bad value names its line."""
     if not rows:
         return np.zeros((0, 0))
     try:
         values = np.array(rows, dtype=np.float64)
-    except ValueError:
+    except ValueError:  # find the culprit with Python's parser, which also takes what numpy refuses
+        parsed = []
         for row, lineno in zip(rows, linenos, strict=True):
-            for token in row:
-                try:
-                    float(token)
-                except ValueError:
-                    raise DftInputError(path, f"non-numeric {what} value {token!r}", lineno) from None
-        raise
+            try:
+                parsed.append([float(token) for token in row])
+            except ValueError:
+                token = next(t for t in row if not _is_float(t))
+                raise DftInputError(path, f"non-numeric {what} value {token!r}", lineno) from None
+        values = np.array(parsed, dtype=np.float64)
     bad = ~np.isfinite(values).all(axis=1)
     if bad.any():
         raise DftInputError(path, f"non-finite {what} value", linenos[int(np.argmax(bad))])
@@ -79,7 +88,7 @@ def check_integral(
     path: Path, values: NDArray[np.float64], linenos: list[int], name: str
 ) -> NDArray[np.int64]:
     """Integer column (N,) from parsed floats; a fractional value names its line."""
-    bad = values != np.round(values)
+    bad = (values != np.round(values)) | (np.abs(values) > 2.0**53)
     if bad.any():
         raise DftInputError(path, f"{name} must be an integer", linenos[int(np.argmax(bad))])
     return values.astype(np.int64)
