@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dft_data.errors import DftInputError
 from dft_data.kitti.detections import DETECTION_COLUMNS, read_ab3dmot_detections, write_ab3dmot_detections
@@ -73,3 +75,27 @@ def test_write_rejects_other_classes(tmp_path: Path) -> None:
     df = pd.DataFrame({c: [1.0] for c in DETECTION_COLUMNS[3:]}).assign(frame=[0], type=["Van"])
     with pytest.raises(ValueError, match="Van"):
         write_ab3dmot_detections(tmp_path / "x.txt", df)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    frames=st.lists(st.integers(0, 10_000), max_size=15),
+    data=st.data(),
+)
+def test_round_trip_property(
+    tmp_path_factory: pytest.TempPathFactory, frames: list[int], data: st.DataObject
+) -> None:
+    n = len(frames)
+    finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+    df = pd.DataFrame({c: data.draw(st.lists(finite, min_size=n, max_size=n)) for c in DETECTION_COLUMNS[3:]},
+                      dtype=np.float64)
+    df.insert(0, "frame", np.array(frames, dtype=np.int64))
+    df.insert(1, "type_id", np.array(data.draw(st.lists(st.sampled_from([1, 2, 3]), min_size=n, max_size=n)),
+                                     dtype=np.int64))
+    p = tmp_path_factory.mktemp("det") / "d.txt"
+    write_ab3dmot_detections(p, df)
+    back = read_ab3dmot_detections(p)
+    assert back["frame"].tolist() == frames and back["type_id"].tolist() == df["type_id"].tolist()
+    assert back["type"].tolist() == [{1: "Pedestrian", 2: "Car", 3: "Cyclist"}[t] for t in df["type_id"]]
+    np.testing.assert_allclose(back[DETECTION_COLUMNS[3:]].to_numpy(), df[DETECTION_COLUMNS[3:]].to_numpy(),
+                               atol=1e-6, rtol=0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dft_data.errors import DftInputError
 from dft_data.kitti.splits import (
@@ -89,3 +91,13 @@ def test_resolve_sequences() -> None:
     with pytest.raises(DftInputError, match="4 digits"):
         resolve_sequences(None, ["seq1"], avail)
     assert normalise_sequence(" 7 ") == "0007"
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.dictionaries(st.integers(0, 9999).map(lambda i: f"{i:04d}"), st.integers(0, 999_999), max_size=30))
+def test_seqmap_round_trip_property(tmp_path_factory: pytest.TempPathFactory, frames: dict[str, int]) -> None:
+    p = tmp_path_factory.mktemp("seqmap") / "evaluate_tracking.seqmap"
+    write_seqmap(p, frames)
+    assert read_seqmap(p) == frames
+    p.write_text(p.read_text().rstrip("\n"))  # a last line without its newline reads the same
+    assert read_seqmap(p) == frames
