@@ -7,7 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dft_data.flow.labels import FlowLabels, box_motions, compute_flow
+from dft_data.flow.labels import (
+    FlowLabels,
+    box_motions,
+    compute_flow,
+    label_points,
+    label_points_reference,
+)
 from dft_data.geometry import SE3, box_corners, box_motion, points_in_boxes_reference, rot_z, transform_boxes
 
 
@@ -157,3 +163,21 @@ def test_transformation_maps_box_corners_onto_the_box_at_t(seed: int) -> None:
     b1[0, 6] += rng.uniform(-np.pi, np.pi)
     r, t = box_motions(b0, b1)
     np.testing.assert_allclose(box_corners(b0)[0] @ r[0].T + t[0], box_corners(b1)[0], atol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_label_kernel_matches_numpy_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(0, 8))
+    rot = rot_z(rng.uniform(-np.pi, np.pi, m + 1))
+    trans = rng.normal(0, 5, (m + 1, 3))
+    p = rng.uniform(-50, 50, (1000, 3)).astype(np.float32)
+    idx = rng.integers(-1, m, 1000).astype(np.int32)
+    row_valid, ids = rng.random(m + 1) < 0.7, rng.permutation(50)[:m]
+    excluded = (rng.random(1000) < 0.1) & (idx < 0)
+    got = label_points(p, idx, rot, trans, row_valid, ids, excluded)
+    want = label_points_reference(p, idx, rot, trans, row_valid, ids, excluded)
+    np.testing.assert_allclose(got[0], want[0], atol=1e-5)
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[2], want[2])

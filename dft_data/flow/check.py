@@ -248,7 +248,7 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
             acc("class", name).add(epe[sel], rel[sel])
         if ego is not None:
             p = p1[v, :3].astype(np.float64)
-            ego_flow = p @ ego[:3, :3].T + ego[:3, 3] - p
+            ego_flow = np.einsum("ij,nj->ni", ego[:3, :3], p) + ego[:3, 3] - p
             moving = np.linalg.norm(truth[v] - ego_flow, axis=1) > config.moving_threshold_m
             acc("motion", "moving").add(epe[moving], rel[moving])
             acc("motion", "static").add(epe[~moving], rel[~moving])

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -144,15 +145,67 @@ def compute_flow(
         box_valid[m] = True
 
     idx = points_in_boxes(p, grow_boxes(b0, box_margin)) if m else np.full(n, -1, dtype=np.int32)
-    row = np.where(idx >= 0, idx, m)
-    valid = box_valid[row]
-    track_id = np.where(idx >= 0, ids0[np.maximum(idx, 0)] if m else -1, -1).astype(np.int32)
+    excluded = np.zeros(n, dtype=bool)
     if exclude_boxes_tm1 is not None and len(exclude_boxes_tm1):
         excluded = (idx < 0) & (points_in_boxes(p, grow_boxes(exclude_boxes_tm1, box_margin)) >= 0)
-        valid = valid & ~excluded
-
-    moved = p @ rot[m].T + trans[m]
-    inside = np.flatnonzero(idx >= 0)
-    moved[inside] = np.einsum("nij,nj->ni", rot[row[inside]], p[inside]) + trans[row[inside]]
-    flow = np.where(valid[:, None], moved - p, 0.0).astype(np.float32)
+    flow, valid, track_id = label_points(p, idx, rot, trans, box_valid, ids0, excluded)
     return FlowLabels(flow=flow, valid=valid, track_id=track_id)
+
+
+@numba.njit(cache=True)
+def _label_points_kernel(
+    p: NDArray[np.float64], idx: NDArray[np.int32], rot: NDArray[np.float64], trans: NDArray[np.float64],
+    row_valid: NDArray[np.bool_], ids: NDArray[np.int64], excluded: NDArray[np.bool_],
+) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int32]]:
+    n = p.shape[0]
+    background = rot.shape[0] - 1
+    flow = np.zeros((n, 3), dtype=np.float32)
+    valid = np.zeros(n, dtype=np.bool_)
+    track = np.full(n, -1, dtype=np.int32)
+    for i in range(n):
+        r = idx[i] if idx[i] >= 0 else background
+        if idx[i] >= 0:
+            track[i] = ids[idx[i]]
+        if not row_valid[r] or excluded[i]:
+            continue
+        valid[i] = True
+        for a in range(3):
+            v = rot[r, a, 0] * p[i, 0] + rot[r, a, 1] * p[i, 1] + rot[r, a, 2] * p[i, 2] + trans[r, a]
+            flow[i, a] = v - p[i, a]
+    return flow, valid, track
+
+
+def label_points(
+    points: NDArray[np.floating], idx: NDArray[np.integer], rot: NDArray[np.float64],
+    trans: NDArray[np.float64], row_valid: NDArray[np.bool_], ids: NDArray[np.integer],
+    excluded: NDArray[np.bool_],
+) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int32]]:
+    """Flow (N, 3) float32, valid (N,) and track id (N,) int32 of points (N, 3) from their box index.
+
+    idx: (N,) box of each point, -1 background; rot (M+1, 3, 3) / trans (M+1, 3): ``p~ = R p + t`` per box,
+    the last row the background's; row_valid: (M+1,) whether that motion is known; ids: (M,) track ids;
+    excluded: (N,) points forced invalid. Flow is ``p~ - p``, 0 where invalid. One numba pass (a BLAS
+    (N, 3) x (3, 3) product is slow and threads badly); :func:`label_points_reference` is the numpy version.
+    """
+    return _label_points_kernel(
+        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(idx, dtype=np.int32),
+        np.ascontiguousarray(rot, dtype=np.float64), np.ascontiguousarray(trans, dtype=np.float64),
+        np.ascontiguousarray(row_valid, dtype=np.bool_), np.ascontiguousarray(ids, dtype=np.int64),
+        np.ascontiguousarray(excluded, dtype=np.bool_),
+    )
+
+
+def label_points_reference(
+    points: NDArray[np.floating], idx: NDArray[np.integer], rot: NDArray[np.float64],
+    trans: NDArray[np.float64], row_valid: NDArray[np.bool_], ids: NDArray[np.integer],
+    excluded: NDArray[np.bool_],
+) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int32]]:
+    """Numpy reference of :func:`label_points`."""
+    p = np.asarray(points, dtype=np.float64)
+    row = np.where(idx >= 0, idx, len(rot) - 1)
+    valid = row_valid[row] & ~excluded
+    moved = np.einsum("nij,nj->ni", rot[row], p) + trans[row]
+    flow = np.where(valid[:, None], moved - p, 0.0).astype(np.float32)
+    ids = np.asarray(ids, dtype=np.int64)
+    track = np.where(idx >= 0, ids[np.maximum(idx, 0)] if len(ids) else -1, -1).astype(np.int32)
+    return flow, valid, track

@@ -245,10 +245,12 @@ def run_serial(jobs: Sequence[PairJob]) -> Iterator[tuple[int, dict[str, int]]]:
 
 
 def process_pool_runner(workers: int) -> Runner:
-    """Jobs on a pool of ``workers`` processes (forkserver start: safe beside the progress thread)."""
+    """Jobs on a pool of ``workers`` processes. Forkserver start (safe beside the progress thread) with this
+    module preloaded, so each worker forks ready instead of importing numpy, pandas and numba again."""
 
     def run(jobs: Sequence[PairJob]) -> Iterator[tuple[int, dict[str, int]]]:
         ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload([__name__])
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = {pool.submit(label_pair, job): i for i, job in enumerate(jobs)}
             for fut in as_completed(futures):

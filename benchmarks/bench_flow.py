@@ -1,0 +1,167 @@
+"""Flow labelling time against the I/O floor, pairs/s on 1 and 2 workers, and the box-margin study.
+
+    .venv/bin/python benchmarks/bench_flow.py [--frames 20] [--copies 4] [--seed 0] [--repeats 3]
+    .venv/bin/python benchmarks/bench_flow.py --root ROOT [--seq 0000]
+    .venv/bin/python benchmarks/bench_flow.py --margin-study [--frames 20]
+
+Without --root a synthetic root (one sequence, HDL-64E-like scans of ~120k points) is made in a temporary
+folder. The floor of a pair is reading both scans (fully, not just mapping them) and writing an npz of the
+same arrays; the labelling is the whole job (read the scan of t-1, label it, write the npz), timed pair by
+pair in the same run, interleaved, warm page cache. Target: labelling <= 3x the floor. The pairs/s runs
+label ``--copies`` hard-linked copies of the sequence (more pairs without more simulation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dft_data.atomic import write_npz
+from dft_data.flow.labels import FlowLabels, grow_boxes
+from dft_data.flow.pipeline import FlowConfig, PairJob, flow_npz_arrays, label_pair, plan_sequence, run_flow
+from dft_data.geometry import points_in_boxes, points_to_box_local
+from dft_data.kitti.labels import labels_to_lidar_boxes
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
+from dft_data.kitti.velodyne import read_velodyne
+from dft_data.synth import SynthConfig, synthesize
+
+KITTI_OBJECT = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_object_samples"
+
+
+def _floor(job: PairJob, scan_t: str, out: Path) -> None:
+    p1 = np.array(read_velodyne(job.scan_path))
+    np.array(read_velodyne(scan_t))
+    n = len(p1)
+    labels = FlowLabels(np.zeros((n, 3), np.float32), np.ones(n, bool), np.full(n, -1, np.int32))
+    write_npz(out, **flow_npz_arrays(labels, job.frame_t, job.method, job.lidar_t_SE3_lidar_tm1))
+
+
+def _copies(root: TrackingRoot, seq: str, copies: int) -> list[str]:
+    """Hard-link sequence ``seq`` under the next free names, ``copies`` sequences in all; their names."""
+    names = [seq]
+    taken = set(root.sequences())
+    k = int(seq)
+    while len(names) < copies:
+        k += 1
+        name = f"{k:04d}"
+        if name in taken:
+            continue
+        for src in (root.label_path(seq), root.calib_path(seq), root.oxts_path(seq)):
+            if src.is_file():
+                os.link(src, src.with_name(f"{name}.txt"))
+        root.velodyne_dir(name).mkdir(parents=True)
+        for scan in root.velodyne_dir(seq).glob("*.bin"):
+            os.link(scan, root.velodyne_dir(name) / scan.name)
+        names.append(name)
+    return names
+
+
+def bench_speed(root: TrackingRoot, seq: str, repeats: int, copies: int, tmp: Path) -> None:
+    plan = plan_sequence(root, seq, tmp / "labels", FlowConfig())
+    jobs = plan.jobs
+    points = [len(read_velodyne(j.scan_path)) for j in jobs]
+    boxes = [len(j.boxes_tm1) for j in jobs]
+    label_pair(jobs[0])  # compile / warm the kernels and the page cache
+    wall = {k: np.zeros((repeats, len(jobs))) for k in ("floor", "label")}
+    cpu = {k: np.zeros((repeats, len(jobs))) for k in ("floor", "label")}
+    for r in range(repeats):
+        for i, job in enumerate(jobs):
+            for kind in ("floor", "label"):
+                w0, c0 = time.perf_counter(), time.process_time()
+                if kind == "floor":
+                    _floor(job, str(root.velodyne_path(seq, job.frame_t)), tmp / "floor" / f"{i:06d}.npz")
+                else:
+                    label_pair(job)
+                wall[kind][r, i] = time.perf_counter() - w0
+                cpu[kind][r, i] = time.process_time() - c0
+    print(f"{len(jobs)} pairs, {np.mean(points):.0f} points and {np.mean(boxes):.1f} boxes a frame (mean)")
+    for name, t in (("wall", wall), ("CPU", cpu)):
+        fl, la = np.median(t["floor"], axis=0), np.median(t["label"], axis=0)
+        print(f"{name:>4}: I/O floor (read both scans + write the npz) {1e3 * fl.mean():6.2f} ms a pair, "
+              f"labelling (read, label, write) {1e3 * la.mean():6.2f} ms: {la.sum() / fl.sum():.2f}x "
+              "(target <= 3x)")
+    rates = {}
+    seqs = _copies(root, seq, copies)
+    n_pairs = len(jobs) * len(seqs)
+    for workers in (1, 2):
+        out = tmp / f"run_w{workers}"
+        t0 = time.perf_counter()
+        run_flow(root, out, seqs, FlowConfig(), workers=workers, progress=False)
+        rates[workers] = n_pairs / (time.perf_counter() - t0)
+        print(f"dft flow, {workers} worker(s): {rates[workers]:.1f} pairs/s (end to end, pool start in)")
+    print(f"2 workers / 1 worker: {rates[2] / rates[1]:.2f}x")
+
+
+def margin_study(root: TrackingRoot, seq: str) -> None:
+    """Object points caught by their own box vs background points taken, as a function of the margin."""
+    plan = plan_sequence(root, seq, Path("unused"), FlowConfig(box_margin=0.0))
+    print("synthetic world (simulator truth): margin grown in all directions vs in length and width only")
+    print(f"{'margin m':>8} {'mode':>10} {'object pts caught':>18} {'missed':>7} {'background taken':>17}")
+    for mode in ("all", "horizontal"):
+        for margin in (0.0, 0.02, 0.05, 0.1, 0.2):
+            own = caught = taken = 0
+            for job in plan.jobs:
+                pts = read_velodyne(job.scan_path)
+                with np.load(root.base / "sim_flow" / seq / f"{job.frame_tm1:06d}.npz") as z:
+                    tid = z["track_id"]
+                if mode == "all":
+                    idx = points_in_boxes(pts, job.boxes_tm1, margin)
+                else:
+                    idx = points_in_boxes(pts, grow_boxes(job.boxes_tm1, margin))
+                got = np.where(idx >= 0, job.track_ids_tm1[np.maximum(idx, 0)], -1)
+                labelled = np.isin(tid, job.track_ids_tm1)
+                own += int(labelled.sum())
+                caught += int((labelled & (got == tid)).sum())
+                taken += int(((tid < 0) & (got >= 0)).sum())
+            share = 100 * caught / max(own, 1)
+            print(f"{margin:8.2f} {mode:>10} {share:17.2f}% {own - caught:7d} {taken:17d}")
+    if not KITTI_OBJECT.is_dir():
+        return
+    print("real KITTI object frames: points in the side shell (length / width grown), by height above bottom")
+    obj = ObjectRoot(KITTI_OBJECT)
+    for frame in obj.frames():
+        df = obj.labels(frame)
+        df = df[df["type"] != "DontCare"]
+        boxes = labels_to_lidar_boxes(df, obj.calib(frame))
+        pts = np.asarray(obj.read_scan(frame))[:, :3].astype(np.float64)
+        inside = points_in_boxes(pts, boxes)
+        for margin in (0.02, 0.05, 0.1):
+            grown = points_in_boxes(pts, grow_boxes(boxes, margin))
+            shell = (inside < 0) & (grown >= 0)
+            low = high = 0
+            for j in range(len(boxes)):
+                h = points_to_box_local(pts[shell & (grown == j)], boxes[j])[:, 2] + boxes[j, 5] / 2
+                low, high = low + int((h < 0.1).sum()), high + int((h >= 0.1).sum())
+            print(f"  frame {frame:06d} ({', '.join(df['type'])}): in boxes {(inside >= 0).sum()}, "
+                  f"shell {margin:.2f} m: {high} points above 0.1 m, {low} below")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", type=Path, help="a tracking root with scans (default: synthesise one)")
+    ap.add_argument("--seq", default="0000")
+    ap.add_argument("--frames", type=int, default=20, help="frames of the synthetic sequence")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--copies", type=int, default=4, help="synthetic root: sequences for pairs/s")
+    ap.add_argument("--margin-study", action="store_true", help="the box-margin measurement instead")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.root
+        if path is None:
+            path = synthesize(Path(tmp) / "root", SynthConfig(n_seqs=1, n_frames=args.frames), seed=args.seed)
+        root = TrackingRoot(path)
+        if args.margin_study:
+            margin_study(root, args.seq)
+        else:
+            copies = 1 if args.root is not None else args.copies  # never link files into a user's root
+            bench_speed(root, args.seq, args.repeats, copies, Path(tmp))
+
+
+if __name__ == "__main__":
+    main()
