@@ -135,6 +135,20 @@ def _stops_at_corners(rng: np.random.Generator, corners: NDArray, p: float, befo
     return stops, rng.uniform(1.0, 5.0, len(stops))
 
 
+def heading_wobble(rng: np.random.Generator, n_frames: int, dt: float, amplitude_deg: float) -> NDArray:
+    """Small heading oscillation (F,) in radians about the path's heading (lane keeping, a walker's sway):
+    two sinusoids with periods of 1.5-6 s and random phases."""
+    t = np.arange(n_frames) * dt
+    periods = rng.uniform(1.5, 6.0, 2)
+    phases = rng.uniform(0.0, 2 * np.pi, 2)
+    weights = rng.uniform(0.3, 1.0, 2)
+    w = (weights[:, None] * np.sin(2 * np.pi * t[None] / periods[:, None] + phases[:, None])).sum(0)
+    return np.deg2rad(amplitude_deg) * w / weights.sum()
+
+
+_WOBBLE_DEG = {"Car": 0.4, "Van": 0.4, "Cyclist": 2.0, "Pedestrian": 4.0}
+
+
 def _follow(path: Path, driving: Driving, config: SynthConfig, v0: float, ground: Ground, h: float):
     s, _ = drive(path, driving, config.n_frames, config.dt, v0)
     xy, heading = path.pose_at(s)
@@ -154,7 +168,7 @@ def ego_drive(rng: np.random.Generator, config: SynthConfig) -> EgoDrive:
     path = with_stops(path, *_stops_at_corners(rng, corners, 0.3, 14.0))
     s, _ = drive(path, driving, config.n_frames, config.dt, float(cruise[0]) * rng.uniform(0.3, 1.0))
     xy, heading = path.pose_at(s)
-    return EgoDrive(xy, heading, nodes)
+    return EgoDrive(xy, heading + heading_wobble(rng, config.n_frames, config.dt, 0.2), nodes)
 
 
 _KIND_DIMS = {
@@ -247,6 +261,7 @@ def _moving(
     path, corners = route_path(nodes, config.block_m, offset, radii[0], radii[1], start_fraction)
     path = with_stops(path, *_stops_at_corners(rng, corners, p_stop, 3.0 if kind == "Pedestrian" else 12.0))
     xy, heading, z = _follow(path, driving, config, v0, ground, dims[2] / 2)
+    heading = heading + heading_wobble(rng, config.n_frames, config.dt, _WOBBLE_DEG[kind])
     return _Candidate(kind, dims, poses_from_path(xy, heading, z), _boxes(xy, heading, z, dims))
 
 
