@@ -1,4 +1,8 @@
-"""The paired augmentor: the configured steps run in order on one frame pair, one Generator passed down."""
+"""The paired augmentor: the configured steps run in order on one frame pair, one Generator passed down.
+
+A run of consecutive global steps (flip, rotation, scaling) is composed into one linear map and applied
+once; each step still makes its own draws from the Generator, in order.
+"""
 
 from __future__ import annotations
 
@@ -15,20 +19,31 @@ from dft_data.augment.config import (
     RandomScaling,
     StepConfig,
 )
-from dft_data.augment.global_steps import random_flip, random_rotation, random_scaling
+from dft_data.augment.global_steps import LinearMap, apply_map, draw_flip, draw_rotation, draw_scaling
 from dft_data.augment.gt_sampling import GTSampler
 from dft_data.augment.sample import AugmentedPair
 from dft_data.flow.pairs import FramePair
 from dft_data.gtdb.database import GTDatabase
 
 Step = Callable[[AugmentedPair, np.random.Generator], AugmentedPair]
+Draw = Callable[[np.random.Generator], LinearMap]
 
 
-def _bind(fn: Callable[[AugmentedPair, Any, np.random.Generator], AugmentedPair], config: StepConfig) -> Step:
-    def step(pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
-        return fn(pair, config, rng)
+def _drawer(config: StepConfig) -> Draw | None:
+    """The map-drawing function of a global step config, None for other steps."""
+    draws: dict[type, Callable[[Any, np.random.Generator], LinearMap]] = {
+        RandomFlip: draw_flip,
+        RandomRotation: draw_rotation,
+        RandomScaling: draw_scaling,
+    }
+    fn = draws.get(type(config))
+    if fn is None:
+        return None
 
-    return step
+    def draw(rng: np.random.Generator) -> LinearMap:
+        return fn(config, rng)
+
+    return draw
 
 
 def build_step(config: StepConfig, gtdb: GTDatabase | None) -> Step:
@@ -37,13 +52,14 @@ def build_step(config: StepConfig, gtdb: GTDatabase | None) -> Step:
         if gtdb is None:
             raise ValueError("the gt_sampling step needs a GT database")
         return GTSampler(config, gtdb)
-    if isinstance(config, RandomFlip):
-        return _bind(random_flip, config)
-    if isinstance(config, RandomRotation):
-        return _bind(random_rotation, config)
-    if isinstance(config, RandomScaling):
-        return _bind(random_scaling, config)
-    raise TypeError(f"not an augmentation step config: {config!r}")
+    draw = _drawer(config)
+    if draw is None:
+        raise TypeError(f"not an augmentation step config: {config!r}")
+
+    def step(pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
+        return apply_map(pair, draw(rng))
+
+    return step
 
 
 class PairAugmentor:
@@ -55,11 +71,23 @@ class PairAugmentor:
 
     def __init__(self, config: AugmentConfig, gtdb: GTDatabase | None = None) -> None:
         self.config = config
-        self.steps: list[tuple[str, Step]] = [(s.name, build_step(s, gtdb)) for s in config.steps]
+        self._plan: list[Step | Draw] = []
+        self._linear: list[bool] = []
+        for s in config.steps:
+            draw = _drawer(s)
+            self._plan.append(draw if draw is not None else build_step(s, gtdb))
+            self._linear.append(draw is not None)
 
     def augment(self, pair: FramePair | AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
         """The augmented pair; all randomness is drawn from ``rng`` in step order."""
         sample = pair if isinstance(pair, AugmentedPair) else AugmentedPair.from_frame_pair(pair)
-        for _, step in self.steps:
-            sample = step(sample, rng)
-        return sample
+        pending: LinearMap | None = None
+        for item, linear in zip(self._plan, self._linear, strict=True):
+            if linear:
+                m = item(rng)  # type: ignore[call-arg]
+                pending = m if pending is None else pending.then(m)
+                continue
+            if pending is not None:
+                sample, pending = apply_map(sample, pending), None
+            sample = item(sample, rng)  # type: ignore[call-arg]
+        return apply_map(sample, pending) if pending is not None else sample

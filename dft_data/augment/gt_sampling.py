@@ -13,13 +13,14 @@ both frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.augment.config import GTSampling
-from dft_data.augment.occlusion import occlusion_keep
+from dft_data.augment.occlusion import occlusion_keep, range_cells
 from dft_data.augment.sample import AugmentedPair
 from dft_data.geometry import (
     SE3,
@@ -60,6 +61,55 @@ def _ground_z_kernel(
     return out
 
 
+def near_mask(
+    points: NDArray[np.floating],
+    centres: NDArray[np.floating],
+    radii: NDArray[np.floating],
+    cell: float = 2.0,
+) -> NDArray[np.bool_]:
+    """Points (N, >=3) whose BEV grid cell (``cell`` m) meets the bounding square of a disk (``centres``
+    (K, 2), ``radii`` (K,)): a superset of the points within any disk, to skip far points cheaply."""
+    pts = np.asarray(points)
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    if len(c) == 0:
+        return np.zeros(len(pts), dtype=bool)
+    lo = (c - r[:, None]).min(axis=0)
+    first = np.floor((c - r[:, None] - lo) / cell).astype(np.int64)
+    last = np.floor((c + r[:, None] - lo) / cell).astype(np.int64)
+    shape = last.max(axis=0) + 1
+    grid = np.zeros((int(shape[0]), int(shape[1])), dtype=bool)
+    for (x0, y0), (x1, y1) in zip(first, last, strict=True):
+        grid[x0 : x1 + 1, y0 : y1 + 1] = True
+    return _grid_lookup(pts, grid, float(lo[0]), float(lo[1]), float(cell))
+
+
+@numba.njit(cache=True)
+def _grid_lookup(
+    pts: NDArray[np.floating], grid: NDArray[np.bool_], x0: float, y0: float, cell: float
+) -> NDArray[np.bool_]:
+    n = pts.shape[0]
+    nx, ny = grid.shape
+    out = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        fx = (pts[i, 0] - x0) / cell
+        fy = (pts[i, 1] - y0) / cell
+        if fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny:
+            out[i] = grid[int(fx), int(fy)]
+    return out
+
+
+def box_index(points: NDArray[np.floating], boxes: NDArray[np.float64]) -> NDArray[np.int32]:
+    """:func:`dft_data.geometry.points_in_boxes` of points (N, >=3) in boxes (A, 7), run only on the
+    points near a box (:func:`near_mask`)."""
+    idx = np.full(len(points), -1, dtype=np.int32)
+    if len(boxes) == 0:
+        return idx
+    near = near_mask(points, boxes[:, :2], 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 1e-6)
+    idx[near] = points_in_boxes(np.asarray(points)[near], boxes)
+    return idx
+
+
 def ground_heights(
     points: NDArray[np.floating],
     centres: NDArray[np.floating],
@@ -69,11 +119,12 @@ def ground_heights(
 ) -> NDArray[np.float64]:
     """Ground height (K,) under K places: the ``percentile`` (lower rank) of z of the points (N, >=3)
     within ``radii`` (K,) of ``centres`` (K, 2) in BEV; NaN where fewer than ``min_points`` points."""
-    xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
+    pts = np.asarray(points)
     c = np.ascontiguousarray(np.asarray(centres, dtype=np.float64).reshape(-1, 2))
     r = np.ascontiguousarray(np.asarray(radii, dtype=np.float64).reshape(-1))
     if len(c) == 0:
         return np.zeros(0)
+    xyz = np.ascontiguousarray(pts[near_mask(pts, c, r), :3], dtype=np.float64)
     return _ground_z_kernel(xyz, c, r, float(percentile) / 100.0, int(min_points))
 
 
@@ -108,6 +159,25 @@ def _transform_local(
     """Box-local points (P, >=3) of boxes ``owner`` (P,) into the lidar frame with ``poses`` (A, 4, 4)."""
     r = poses[owner, :3, :3]
     return np.einsum("pij,pj->pi", r, local[:, :3].astype(np.float64)) + poses[owner, :3, 3]
+
+
+def _keep_append(base: NDArray[Any], keep: NDArray[np.bool_], new: NDArray[Any]) -> NDArray[Any]:
+    """``concatenate([base[keep], new])`` in one allocation."""
+    n = int(np.count_nonzero(keep))
+    out = np.empty((n + len(new), *base.shape[1:]), dtype=base.dtype)
+    np.compress(keep, base, axis=0, out=out[:n])
+    out[n:] = new
+    return out
+
+
+def _boxes_at_t(b1: NDArray[np.float64], motion: NDArray[np.float64], ego: SE3) -> NDArray[np.float64]:
+    """Boxes (K, 7) at t of boxes ``b1`` (K, 7) at t-1 moved by ``motion`` (K, 4) ``dx dy dz dyaw`` in
+    their own box frame, then through the ego motion ``lidar_t_SE3_lidar_tm1``."""
+    k = len(b1)
+    moved = b1.copy()
+    moved[:, :3] += np.einsum("kij,kj->ki", rot_z(b1[:, 6]).reshape(k, 3, 3), motion[:, :3])
+    moved[:, 6] = wrap_angle(b1[:, 6] + motion[:, 3])
+    return transform_boxes(ego, moved) if k else moved
 
 
 @dataclass(frozen=True)
@@ -195,42 +265,56 @@ class GTSampler:
             theta = rng.uniform(lo, hi, size=k)
             b1[:, :3] = np.einsum("kij,kj->ki", rot_z(theta).reshape(k, 3, 3), b1[:, :3])
             b1[:, 6] = wrap_angle(b1[:, 6] + theta)
-        if cfg.ground and k:
-            radii = 0.5 * np.hypot(b1[:, 3], b1[:, 4]) + cfg.ground_margin_m
-            g = ground_heights(pair.points1, b1[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points)
-            found = np.isfinite(g)
-            b1[found, 2] = g[found] + 0.5 * b1[found, 5]
-        moved = b1.copy()
-        step = np.einsum("kij,kj->ki", rot_z(b1[:, 6]).reshape(k, 3, 3), cand.motion[:, :3])
-        moved[:, :3] += step
-        moved[:, 6] = wrap_angle(b1[:, 6] + cand.motion[:, 3])
         ego = pair.lidar_t_SE3_lidar_tm1 or SE3.identity()
-        b2 = transform_boxes(ego, moved) if k else moved
+        b2 = _boxes_at_t(b1, cand.motion, ego)
         kept = accept_greedy(b1, b2, pair.boxes1, pair.boxes2)
+        if cfg.ground and len(kept):
+            # Ground only changes heights (BEV footprints at t-1 stay); the check runs again on the kept
+            # boxes because the ego motion's pitch and roll carry height into frame t's BEV.
+            bk = b1[kept]
+            radii = 0.5 * np.hypot(bk[:, 3], bk[:, 4]) + cfg.ground_margin_m
+            g = ground_heights(pair.points1, bk[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points)
+            found = np.isfinite(g)
+            bk[found, 2] = g[found] + 0.5 * bk[found, 5]
+            b1[kept] = bk
+            b2[kept] = _boxes_at_t(bk, cand.motion[kept], ego)
+            kept = kept[accept_greedy(b1[kept], b2[kept], pair.boxes1, pair.boxes2)]
+        cells = None
         if len(kept) and cfg.occlusion:
+            cells = (
+                range_cells(pair.points1, cfg.range_az_deg, cfg.range_el_deg),
+                range_cells(pair.points2, cfg.range_az_deg, cfg.range_el_deg),
+            )
             # Objects left with fewer than min_points visible points at t-1 are not pasted; the others
             # only gain visibility without them, so one more pass is final.
-            visible = self._visible_counts(pair, cand, b1[kept], b2[kept], kept)
+            visible = self._visible_counts(pair, cand, b1[kept], kept, cells[0])
             kept = kept[visible >= max(cfg.min_points, 1)]
         if len(kept) == 0:
             return pair
-        return self._paste(pair, cand, b1[kept], b2[kept], kept)
+        return self._paste(pair, cand, b1[kept], b2[kept], kept, cells)
 
     def _visible_counts(
         self,
         pair: AugmentedPair,
         cand: _Candidates,
         b1: NDArray[np.float64],
-        b2: NDArray[np.float64],
         kept: NDArray[np.int64],
+        cells1: tuple[NDArray[np.int64], NDArray[np.float64]],
     ) -> NDArray[np.int64]:
-        """Points (A,) of each candidate visible at t-1 through the range image."""
+        """Points (A,) of each candidate visible at t-1 through the range image; ``cells1`` are the
+        :func:`range_cells` of frame t-1's points."""
         cfg = self.config
         local1, own1 = self._gather(cand.entry1[kept])
         p1 = _transform_local(local1, own1, box_poses(b1))
-        scene = pair.points1[points_in_boxes(pair.points1, b1) < 0, :3]
+        out = box_index(pair.points1, b1) < 0
         _, vis = occlusion_keep(
-            scene, p1, own1, cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m
+            pair.points1[out, :3],
+            p1,
+            own1,
+            cfg.range_az_deg,
+            cfg.range_el_deg,
+            cfg.occlusion_tolerance_m,
+            scene_cells=(cells1[0][out], cells1[1][out]),
         )
         return np.bincount(own1[vis], minlength=len(kept))
 
@@ -251,6 +335,7 @@ class GTSampler:
         b1: NDArray[np.float64],
         b2: NDArray[np.float64],
         kept: NDArray[np.int64],
+        cells: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] | None = None,
     ) -> AugmentedPair:
         cfg = self.config
         a = len(kept)
@@ -261,14 +346,16 @@ class GTSampler:
         p1_at_t = _transform_local(local1, own1, pose2)
         p2 = _transform_local(local2, own2, pose2)
 
-        keep1 = points_in_boxes(pair.points1, b1) < 0
-        keep2 = points_in_boxes(pair.points2, b2) < 0
+        keep1 = box_index(pair.points1, b1) < 0
+        keep2 = box_index(pair.points2, b2) < 0
         vis1 = np.ones(len(p1), dtype=bool)
         vis2 = np.ones(len(p2), dtype=bool)
-        if cfg.occlusion:
+        if cells is not None:
             args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
-            s1, vis1 = occlusion_keep(pair.points1[keep1, :3], p1, own1, *args)
-            s2, vis2 = occlusion_keep(pair.points2[keep2, :3], p2, own2, *args)
+            c1 = (cells[0][0][keep1], cells[0][1][keep1])
+            c2 = (cells[1][0][keep2], cells[1][1][keep2])
+            s1, vis1 = occlusion_keep(pair.points1[keep1, :3], p1, own1, *args, scene_cells=c1)
+            s2, vis2 = occlusion_keep(pair.points2[keep2, :3], p2, own2, *args, scene_cells=c2)
             keep1[keep1] = s1
             keep2[keep2] = s2
 
@@ -281,10 +368,10 @@ class GTSampler:
         pasted1 = pair.pasted1 if pair.pasted1 is not None else np.zeros(len(pair.boxes1), dtype=bool)
         pasted2 = pair.pasted2 if pair.pasted2 is not None else np.zeros(len(pair.boxes2), dtype=bool)
         return pair.with_(
-            points1=np.concatenate([pair.points1[keep1], new1]),
-            points2=np.concatenate([pair.points2[keep2], new2]),
-            flow=np.concatenate([pair.flow[keep1], flow_new]),
-            valid=np.concatenate([pair.valid[keep1], np.ones(len(new1), dtype=bool)]),
+            points1=_keep_append(pair.points1, keep1, new1),
+            points2=_keep_append(pair.points2, keep2, new2),
+            flow=_keep_append(pair.flow, keep1, flow_new),
+            valid=_keep_append(pair.valid, keep1, np.ones(len(new1), dtype=bool)),
             boxes1=np.concatenate([pair.boxes1, b1]),
             boxes2=np.concatenate([pair.boxes2, b2]),
             track_ids1=np.concatenate([pair.track_ids1, fresh]),

@@ -8,21 +8,39 @@ more than ``tolerance``. Scene points never hide each other (the scan is already
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 
-def _cells(
+@numba.njit(cache=True)
+def _cells_kernel(
+    xyz: NDArray[np.floating], az_step: float, el_step: float, n_el: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    n = xyz.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    rng = np.empty(n)
+    for i in range(n):
+        x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
+        rho = np.sqrt(x * x + y * y)
+        col = int(np.floor((np.arctan2(y, x) + np.pi) / az_step))
+        row = int(np.floor((np.arctan2(z, rho) + np.pi / 2) / el_step))
+        keys[i] = col * n_el + row
+        rng[i] = np.sqrt(rho * rho + z * z)
+    return keys, rng
+
+
+def range_cells(
     xyz: NDArray[np.floating], az_deg: float, el_deg: float
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    p = np.asarray(xyz, dtype=np.float64)
-    rho = np.hypot(p[:, 0], p[:, 1])
-    az = np.arctan2(p[:, 1], p[:, 0]) + np.pi  # [0, 2 pi]
-    el = np.arctan2(p[:, 2], rho) + np.pi / 2  # [0, pi]
+    """Range-image cell keys (N,) and ranges (N,) of points (N, >=3) seen from the origin."""
     n_el = int(np.ceil(180.0 / el_deg)) + 1
-    col = np.floor(az / np.deg2rad(az_deg)).astype(np.int64)
-    row = np.floor(el / np.deg2rad(el_deg)).astype(np.int64)
-    return col * n_el + row, np.sqrt(rho**2 + p[:, 2] ** 2)
+    p = np.ascontiguousarray(np.asarray(xyz)[:, :3])
+    return _cells_kernel(p, float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg)), n_el)
+
+
+def _n_cells(az_deg: float, el_deg: float) -> int:
+    return (int(np.ceil(360.0 / az_deg)) + 1) * (int(np.ceil(180.0 / el_deg)) + 1)
 
 
 def occlusion_keep(
@@ -32,22 +50,26 @@ def occlusion_keep(
     az_deg: float = 0.2,
     el_deg: float = 0.45,
     tolerance: float = 0.2,
+    scene_cells: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, 3) and pasted points
-    (P, 3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame."""
+    (P, 3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame.
+    ``scene_cells``: :func:`range_cells` of the scene points when already known."""
     n, m = len(scene_xyz), len(pasted_xyz)
     keep_scene = np.ones(n, dtype=bool)
     if m == 0:
         return keep_scene, np.ones(0, dtype=bool)
     owner = np.asarray(pasted_owner, dtype=np.int64)
-    kp, rp = _cells(pasted_xyz, az_deg, el_deg)
-    ks, rs = _cells(scene_xyz, az_deg, el_deg)
+    kp, rp = range_cells(pasted_xyz, az_deg, el_deg)
+    ks, rs = scene_cells if scene_cells is not None else range_cells(scene_xyz, az_deg, el_deg)
     cells, cell_of_p = np.unique(kp, return_inverse=True)
     u = len(cells)
 
-    # Nearest scene point per pasted cell.
-    pos = np.minimum(np.searchsorted(cells, ks), u - 1)
-    hit = cells[pos] == ks
+    # Nearest scene point per pasted cell (a lookup table from cell key to pasted cell).
+    lut = np.full(_n_cells(az_deg, el_deg), -1, dtype=np.int32)
+    lut[cells] = np.arange(u, dtype=np.int32)
+    pos = lut[ks]
+    hit = pos >= 0
     scene_min = np.full(u, np.inf)
     np.minimum.at(scene_min, pos[hit], rs[hit])
 
