@@ -37,13 +37,32 @@ def test_transformation_matches_sim_truth_and_background_is_ego_motion(synth_lab
     assert np.concatenate(background).max() < 1e-3  # the oxts ego motion is the static world's motion
 
 
+def _own_point_epe(synth_labels: Path, method_dir: str) -> dict[tuple[int, int], float]:
+    """Mean EPE of each labelled object's own surface points (truth and label agree on the track)."""
+    out = {}
+    for f in range(5):
+        lab = read_flow_npz(synth_labels / method_dir / "0000" / f"{f:06d}.npz")
+        with np.load(synth_labels / "root" / "training" / "sim_flow" / "0000" / f"{f:06d}.npz") as z:
+            truth, tid, tvalid = z["flow"], z["track_id"], z["valid"]
+        epe = np.linalg.norm(lab["flow"] - truth, axis=1)
+        for k in np.unique(lab["track_id"][lab["track_id"] >= 0]):
+            own = (lab["track_id"] == k) & (tid == k) & lab["valid"] & tvalid
+            if own.any():
+                out[(f, int(k))] = float(epe[own].mean())
+    return out
+
+
 def test_translation_error_grows_with_yaw_change(synth_labels: Path) -> None:
-    res = check_flow(synth_labels / "root", [synth_labels / "tf"], compare=True, progress=False)
-    obj = res.objects.pivot_table(index=["frame", "track_id"], columns="source",
-                                  values=["epe3d", "yaw_change_deg"])
-    yaw = obj[("yaw_change_deg", "transformation")].to_numpy()
-    tf, tr = obj[("epe3d", "transformation")].to_numpy(), obj[("epe3d", "translation")].to_numpy()
-    turning, straight = yaw >= 1.0, yaw < 0.25
+    run_flow(synth_labels / "root", synth_labels / "tr", ["0000"], FlowConfig(method="translation"),
+             progress=False)
+    res = check_flow(synth_labels / "root", [synth_labels / "tf"], progress=False)
+    yaw = {(int(r.frame), int(r.track_id)): float(r.yaw_change_deg) for r in res.objects.itertuples()}
+    tf, tr = _own_point_epe(synth_labels, "tf"), _own_point_epe(synth_labels, "tr")
+    keys = sorted(set(tf) & set(yaw))
+    y = np.array([yaw[k] for k in keys])
+    e_tf, e_tr = np.array([tf[k] for k in keys]), np.array([tr[k] for k in keys])
+    turning, straight = y >= 1.0, y < 0.25
     assert turning.sum() >= 3 and straight.sum() >= 10
-    assert tr[turning].mean() > 3 * max(tr[straight].mean(), 0.01)
-    assert (tr[turning] > 0.02).all() and (tf[turning] < 0.02).all()
+    assert e_tf.max() < 0.02  # the box transformation is exact up to the label precision
+    assert e_tr[turning].mean() > 3 * max(e_tr[straight].mean(), 0.01)
+    assert (e_tr[turning] > e_tf[turning] + 0.01).all()
