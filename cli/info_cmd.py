@@ -1,4 +1,4 @@
-"""`dft info ROOT`: validate a KITTI tracking root and print its summary."""
+"""`dft info ROOT`: validate a KITTI tracking (or object) root and print its summary."""
 
 from __future__ import annotations
 
@@ -11,7 +11,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_data.atomic import write_json
-from dft_data.kitti.root import RootReport, TrackingRoot, frame_ranges, validate_tracking_root
+from dft_data.kitti.root import (
+    ObjectReport,
+    ObjectRoot,
+    RootReport,
+    TrackingRoot,
+    frame_ranges,
+    validate_object_root,
+    validate_tracking_root,
+)
 
 _STYLE = {"error": "bold red", "mismatch": "yellow", "note": "cyan"}
 _PLURAL = {"error": "errors", "mismatch": "mismatches", "note": "notes"}
@@ -67,12 +75,38 @@ def _class_table(report: RootReport) -> Table:
     return table
 
 
+def _object_tables(report: ObjectReport) -> list[Table]:
+    summary = Table(title="Object frames")
+    for name in ("frames", "scans", "label files", "calib files", "label rows", "boxes with points"):
+        summary.add_column(name, justify="right")
+    boxes = f"{report.boxes_with_points:,}/{report.boxes_checked:,}" if report.boxes_checked else "-"
+    summary.add_row(f"{report.frames:,}", f"{report.scans:,}", f"{report.label_files:,}",
+                    f"{report.calib_files:,}", f"{report.label_rows:,}", boxes)
+    classes = Table(title="Labelled rows per class", show_footer=True)
+    classes.add_column("class", footer="all")
+    classes.add_column("rows", justify="right", footer=f"{report.label_rows:,}")
+    for name, n in sorted(report.class_rows.items(), key=lambda kv: (-kv[1], kv[0])):
+        classes.add_row(name, f"{n:,}")
+    return [summary, classes] if report.label_rows else [summary]
+
+
+def _is_object_root(root: Path, subset: str) -> bool:
+    """An object root has ``label_2`` (and no ``label_02``) under ``root/subset`` or ``root``."""
+    bases = (root / subset, root)
+    return any((base / "label_2").is_dir() and not (base / "label_02").is_dir() for base in bases)
+
+
+def _progress() -> Progress:
+    columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn())
+    return Progress(*columns, console=console, transient=True)
+
+
 def info(
-    root: Annotated[Path, typer.Argument(help="KITTI tracking root: ROOT/<subset>/... or the folders.")],
+    root: Annotated[Path, typer.Argument(help="KITTI tracking or object root (ROOT/<subset>/... or flat).")],
     subset: Annotated[str, typer.Option(help="training or testing (nested layout only).")] = "training",
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write the report as JSON.")] = None,
     box_check_frames: Annotated[int, typer.Option(
-        help="Labelled frames a sequence whose scan points are checked against their boxes (0: off, -1: all)."
+        help="Labelled frames (per sequence) whose scan points are checked in their boxes (0 off, -1 all)."
     )] = 10,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -80,19 +114,29 @@ def info(
     without scan points) and print a summary. Exit code 2 when a file is malformed, 1 when parts disagree,
     0 otherwise."""
     with input_errors():
-        tracking = TrackingRoot(root, subset=subset)
-        seqs = tracking.sequences()
-        columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn())
-        with Progress(*columns, console=console, transient=True, disable=not progress) as bar:
-            task = bar.add_task("checking sequences", total=len(seqs))
-            report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task),
-                                            box_check_frames=box_check_frames)
-        layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
-        console.print(f"KITTI tracking root [bold]{report.root}[/], layout {layout}", highlight=False)
-        if report.sequences:
-            console.print(_sequence_table(report))
+        report: RootReport | ObjectReport
+        if _is_object_root(root, subset):
+            objects = ObjectRoot(root, subset=subset)
+            with _progress() as bar:
+                task = bar.add_task("checking frames", total=len(objects.frames()), visible=progress)
+                report = validate_object_root(objects, on_frame=lambda _f: bar.advance(task),
+                                              box_check_frames=box_check_frames)
+            tables = _object_tables(report)
+            kind = "object"
+        else:
+            tracking = TrackingRoot(root, subset=subset)
+            with _progress() as bar:
+                task = bar.add_task("checking sequences", total=len(tracking.sequences()), visible=progress)
+                report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task),
+                                                box_check_frames=box_check_frames)
+            tables = [_sequence_table(report)] if report.sequences else []
             if any(s.label_rows for s in report.sequences):
-                console.print(_class_table(report))
+                tables.append(_class_table(report))
+            kind = "tracking"
+        layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
+        console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False)
+        for table in tables:
+            console.print(table)
         for p in report.problems:
             console.print(f"[{_STYLE[p.severity]}]{p.severity}[/]: {p.where()}: {p.message}", highlight=False,
                           soft_wrap=True)

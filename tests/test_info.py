@@ -76,3 +76,23 @@ def test_not_a_root_is_one_line(tmp_path: Path) -> None:
 def test_help() -> None:
     result = runner.invoke(app, ["info", "--help"])
     assert result.exit_code == 0 and "Validate a root" in result.output
+
+
+def test_object_root(kitti_object: Path, tmp_path: Path) -> None:
+    code, out = _info(str(kitti_object), "--json", str(tmp_path / "o.json"))
+    assert code == 0, out
+    assert "KITTI object root" in out and "6/6" in out and "clean: 0 errors" in out
+    report = json.loads((tmp_path / "o.json").read_text())
+    assert report["frames"] == 3 and report["label_rows"] == 10 and report["class_rows"]["DontCare"] == 4
+    flat = tmp_path / "obj"
+    (flat / "label_2").mkdir(parents=True)
+    (flat / "calib").mkdir()
+    src = kitti_object / "training"
+    (flat / "label_2" / "000000.txt").write_text((src / "label_2" / "000000.txt").read_text())
+    (flat / "calib" / "000000.txt").write_text((src / "calib" / "000000.txt").read_text())
+    (flat / "label_2" / "000001.txt").write_text("Car 0 0 0 1 2 3 4 1 1 1 1 1\n")
+    code, out = _info(str(flat))
+    assert code == 2, out
+    assert f"error: {flat / 'label_2' / '000001.txt'}:1: expected 15 or 16 columns" in out
+    assert f"mismatch: {flat / 'velodyne' / '000000.bin'}: scan missing" in out
+    assert f"mismatch: {flat / 'calib' / '000001.txt'}: calibration missing" in out

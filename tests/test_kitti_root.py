@@ -14,7 +14,13 @@ from dft_data.errors import DftInputError
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import lidar_boxes_to_labels, read_tracking_labels, write_tracking_labels
 from dft_data.kitti.oxts import lidar_poses, world_SE3_imu_to_oxts, write_oxts
-from dft_data.kitti.root import ObjectRoot, TrackingRoot, frame_ranges, validate_tracking_root
+from dft_data.kitti.root import (
+    ObjectRoot,
+    TrackingRoot,
+    frame_ranges,
+    validate_object_root,
+    validate_tracking_root,
+)
 from dft_data.kitti.splits import write_seqmap
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
@@ -239,3 +245,25 @@ def test_seqmaps_checked(tmp_path: Path) -> None:
     (base / "evaluate_tracking.seqmap.training").write_text("0000 empty 000000\n")
     bad = ("error", "evaluate_tracking.seqmap.training", 1, "expected 'SSSS empty 000000 NNNNNN'")
     assert bad in _problems(base)
+
+
+def test_validate_object_root(kitti_object: Path, tmp_path: Path) -> None:
+    report = validate_object_root(ObjectRoot(kitti_object), box_check_frames=-1)
+    assert report.problems == () and (report.boxes_checked, report.boxes_with_points) == (6, 6)
+    assert (report.frames, report.scans, report.label_files, report.calib_files) == (3, 3, 3, 3)
+    assert report.class_rows == {"Car": 2, "Cyclist": 1, "DontCare": 4, "Misc": 1, "Pedestrian": 1,
+                                 "Truck": 1}
+    # The same frames with calibrations that put the lidar 8 m off: the boxes miss the points.
+    src = ObjectRoot(kitti_object)
+    for f in src.frames():
+        calib = src.calib(f)
+        shifted = calib.Tr_velo_to_cam.copy()
+        shifted[:, 3] += calib.Tr_velo_to_cam[:, :3] @ [8.0, 8.0, 0.0]
+        write_calib(tmp_path / "training" / "calib" / f"{f:06d}.txt",
+                    dataclasses.replace(calib, Tr_velo_to_cam=shifted))
+        write_velodyne(tmp_path / "training" / "velodyne" / f"{f:06d}.bin", np.asarray(src.read_scan(f)))
+        (tmp_path / "training" / "label_2").mkdir(exist_ok=True)
+        (tmp_path / "training" / "label_2" / f"{f:06d}.txt").write_text(src.label_path(f).read_text())
+    report = validate_object_root(ObjectRoot(tmp_path))
+    assert [(p.severity, p.path.name) for p in report.problems] == [("mismatch", "label_2")]
+    assert report.boxes_with_points < 3 and report.exit_code == 1

@@ -335,27 +335,42 @@ def _first_line_at_or_beyond(path: Path, df: pd.DataFrame, limit: int) -> tuple[
     return _label_line_numbers(path)[i], int(df["frame"].iloc[i])
 
 
+def _spread(frames: list[int], n: int) -> list[int]:
+    """Up to ``n`` of the sorted ``frames``, evenly spread (all of them when ``n < 0``)."""
+    if n < 0 or len(frames) <= n:
+        return frames
+    return [frames[i] for i in np.linspace(0, len(frames) - 1, n).round().astype(int)]
+
+
+def _boxes_with_points(points: NDArray[np.float32], boxes: NDArray[np.float64]) -> int:
+    """How many lidar boxes (M, 7) hold at least one of the scan's points (N, 4)."""
+    idx = points_in_boxes(np.asarray(points[:, :3]), boxes)
+    return int(np.count_nonzero(np.bincount(idx[idx >= 0], minlength=len(boxes))))
+
+
+def _check_scan_size(path: Path, problems: list[Problem]) -> None:
+    size = path.stat().st_size
+    if size % 16:
+        problems.append(Problem("error", path, f"size {size} bytes is not a multiple of 16"))
+
+
 def _box_check(
     root: TrackingRoot, seq: str, labels: pd.DataFrame, scans: list[int], max_frames: int
 ) -> tuple[int, int]:
     """(labelled boxes checked, boxes holding at least one scan point) over up to ``max_frames`` labelled
     frames with a readable scan, evenly spread (all of them when ``max_frames < 0``)."""
     objects = labels[labels["type"] != "DontCare"]
-    frames = sorted(set(objects["frame"].tolist()) & set(scans))
-    if max_frames >= 0 and len(frames) > max_frames:
-        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
     calib = root.calib(seq)
     checked = with_points = 0
     by_frame = objects.groupby("frame")
-    for f in frames:
+    for f in _spread(sorted(set(objects["frame"].tolist()) & set(scans)), max_frames):
         try:
             pts = root.read_scan(seq, f)
         except DftInputError:  # reported as malformed already
             continue
         boxes = labels_to_lidar_boxes(by_frame.get_group(f), calib)
-        idx = points_in_boxes(np.asarray(pts[:, :3]), boxes)
         checked += len(boxes)
-        with_points += int(np.count_nonzero(np.bincount(idx[idx >= 0], minlength=len(boxes))))
+        with_points += _boxes_with_points(pts, boxes)
     return checked, with_points
 
 
@@ -385,10 +400,7 @@ def _validate_sequence(
             problems.append(Problem("error", e.path, e.message, e.line))
     scans = root.scan_frames(seq)
     for f in scans:
-        path = root.velodyne_path(seq, f)
-        size = path.stat().st_size
-        if size % 16:
-            problems.append(Problem("error", path, f"size {size} bytes is not a multiple of 16"))
+        _check_scan_size(root.velodyne_path(seq, f), problems)
 
     label_frames = int(labels["frame"].max()) + 1 if labels is not None and len(labels) else 0
     frames = max(oxts_frames or 0, label_frames, scans[-1] + 1 if scans else 0)
@@ -489,3 +501,98 @@ def validate_tracking_root(
     _check_seqmaps(root, {s.seq: s.frames for s in summaries}, problems)
     return RootReport(root=root.path, base=root.base, nested=root.nested, sequences=tuple(summaries),
                       problems=tuple(problems))
+
+
+@dataclass(frozen=True)
+class ObjectReport:
+    """The summary and the problems of an object root."""
+
+    root: Path
+    base: Path
+    nested: bool
+    frames: int
+    scans: int
+    label_files: int
+    calib_files: int
+    label_rows: int
+    class_rows: dict[str, int]
+    boxes_checked: int
+    boxes_with_points: int
+    problems: tuple[Problem, ...]
+
+    def count(self, severity: str) -> int:
+        return sum(p.severity == severity for p in self.problems)
+
+    @property
+    def exit_code(self) -> int:
+        """2 when a file is malformed, 1 when parts disagree, 0 otherwise."""
+        return 2 if self.count("error") else 1 if self.count("mismatch") else 0
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "root": str(self.root), "layout": "nested" if self.nested else "flat", "frames": self.frames,
+            "scans": self.scans, "label_files": self.label_files, "calib_files": self.calib_files,
+            "label_rows": self.label_rows, "class_rows": self.class_rows, "boxes_checked": self.boxes_checked,
+            "boxes_with_points": self.boxes_with_points,
+            "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
+                         for p in self.problems],
+            "counts": {sev: self.count(sev) for sev in SEVERITIES},
+        }
+
+
+def validate_object_root(
+    root: ObjectRoot, on_frame: Callable[[int], None] | None = None, box_check_frames: int = 10
+) -> ObjectReport:
+    """Check an object root: malformed labels / calibrations / scans (errors), labels without a scan or a
+    calibration (mismatches), and on ``box_check_frames`` evenly spread labelled frames (0: none, < 0: all)
+    that at least half the labelled boxes hold a scan point. ``on_frame`` is called after each frame."""
+    problems: list[Problem] = []
+    frames = root.frames()
+    scans = set(int(s) for s in _numbered(root.base / "velodyne", 6, ".bin"))
+    label_frames = set(int(s) for s in _numbered(root.base / "label_2", 6, ".txt"))
+    calib_frames = set(int(s) for s in _numbered(root.base / "calib", 6, ".txt"))
+    labels: dict[int, pd.DataFrame] = {}
+    calibs: dict[int, Calib] = {}
+    for f in frames:
+        if f in label_frames:
+            try:
+                labels[f] = root.labels(f)
+            except DftInputError as e:
+                problems.append(Problem("error", e.path, e.message, e.line))
+            if f not in calib_frames:
+                problems.append(Problem("mismatch", root.calib_path(f), "calibration missing"))
+            if f not in scans:
+                problems.append(Problem("mismatch", root.velodyne_path(f), "scan missing"))
+        if f in calib_frames:
+            try:
+                calibs[f] = root.calib(f)
+            except DftInputError as e:
+                problems.append(Problem("error", e.path, e.message, e.line))
+        if f in scans:
+            _check_scan_size(root.velodyne_path(f), problems)
+        if on_frame is not None:
+            on_frame(f)
+    checked = with_points = 0
+    for f in _spread([f for f in sorted(labels) if f in calibs and f in scans], box_check_frames):
+        objects = labels[f][labels[f]["type"] != "DontCare"]
+        try:
+            pts = root.read_scan(f)
+        except DftInputError:  # reported as malformed already
+            continue
+        checked += len(objects)
+        with_points += _boxes_with_points(pts, labels_to_lidar_boxes(objects, calibs[f]))
+    if checked and with_points < MIN_BOXES_WITH_POINTS * checked:
+        problems.append(Problem(
+            "mismatch", root.base / "label_2",
+            f"only {with_points} of {checked} labelled boxes hold any scan point: labels, scans and "
+            "calibration disagree",
+        ))
+    rows = pd.concat(list(labels.values())) if labels else pd.DataFrame({"type": pd.Series(dtype=str)})
+    if not frames:
+        problems.append(Problem("mismatch", root.base, "no frames found"))
+    return ObjectReport(
+        root=root.path, base=root.base, nested=root.nested, frames=len(frames), scans=len(scans),
+        label_files=len(label_frames), calib_files=len(calib_frames), label_rows=len(rows),
+        class_rows={str(k): int(v) for k, v in rows["type"].value_counts().sort_index().items()},
+        boxes_checked=checked, boxes_with_points=with_points, problems=tuple(problems),
+    )
