@@ -30,9 +30,19 @@ from dft_data.augment import (
     scale,
     write_augmented,
 )
+from dft_data.augment.global_steps import flip_map, rotation_map, scaling_map
+from dft_data.augment.gt_sampling import box_index, near_mask
 from dft_data.errors import DftInputError
 from dft_data.flow.labels import compute_flow
-from dft_data.geometry import SE3, bev_intersection, box_motion, box_poses, points_in_boxes, transform_boxes
+from dft_data.geometry import (
+    SE3,
+    bev_intersection,
+    box_motion,
+    box_poses,
+    points_in_boxes,
+    rot_z,
+    transform_boxes,
+)
 from dft_data.gtdb import GTDatabase, write_gtdb
 from dft_data.gtdb.database import BOX_COLUMNS
 
@@ -391,3 +401,33 @@ def test_load_bad_file(tmp_path: Path) -> None:
     with pytest.raises(DftInputError, match="missing arrays"):
         load_augmented(tmp_path / "000001.npz")
     np.testing.assert_equal(box_poses(np.zeros((0, 7))).shape, (0, 4, 4))
+
+
+def test_composed_global_steps_equal_sequential() -> None:
+    steps = (RandomFlip(1.0), RandomRotation((-30.0, 30.0)), RandomScaling((0.9, 1.1)))
+    p = make_pair()
+    fused = PairAugmentor(AugmentConfig(steps=steps)).augment(p, np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    q = flip_x(p) if rng.random() < 1.0 else p
+    q = rotate_z(q, rng.uniform(*np.deg2rad((-30.0, 30.0))))
+    q = scale(q, rng.uniform(0.9, 1.1))
+    np.testing.assert_allclose(fused.points1, q.points1, atol=2e-5)
+    np.testing.assert_allclose(fused.flow, q.flow, atol=2e-5)
+    np.testing.assert_allclose(fused.boxes2, q.boxes2, atol=1e-9)
+    m = flip_map().then(rotation_map(0.3)).then(scaling_map(2.0))
+    assert m.yaw_sign == -1.0 and m.yaw_add == pytest.approx(0.3) and m.scale == 2.0
+    np.testing.assert_allclose(m.a @ [1.0, 1.0, 1.0], 2.0 * rot_z(0.3) @ [1.0, -1.0, 1.0])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 12))
+def test_prefilters_match_exact(seed: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-30, 30, (3000, 3)).astype(np.float32)
+    centres, radii = rng.uniform(-30, 30, (k, 2)), rng.uniform(0.1, 6, k)
+    d = np.hypot(pts[:, None, 0] - centres[None, :, 0], pts[:, None, 1] - centres[None, :, 1])
+    assert near_mask(pts, centres, radii)[(d <= radii).any(axis=1)].all()
+    boxes = np.column_stack(
+        [centres, rng.uniform(-1, 1, k), rng.uniform(0.5, 6, (k, 3)), rng.uniform(-3, 3, k)]
+    )
+    np.testing.assert_array_equal(box_index(pts, boxes), points_in_boxes(pts, boxes))
