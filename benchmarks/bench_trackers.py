@@ -56,19 +56,21 @@ def make_sequence(frames: int, objects: int, background: int, seed: int) -> list
     return out
 
 
-def time_tracker(make, frames: list[FrameInput], repeats: int) -> float:
-    """Best-of-``repeats`` frames per second (a short warm-up run compiles the numba kernels first)."""
+def time_tracker(make, frames: list[FrameInput], repeats: int) -> tuple[float, float]:
+    """Best-of-``repeats`` frames per second by wall clock and by process CPU time (the second is the
+    steadier figure on a shared, oversubscribed machine); a short warm-up run loads the numba kernels."""
     warm = make()
     for fr in frames[:5]:
         warm.step(fr)
-    best = np.inf
+    best_wall = best_cpu = np.inf
     for _ in range(repeats):
         trk = make()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for fr in frames:
             trk.step(fr)
-        best = min(best, time.perf_counter() - t0)
-    return len(frames) / best
+        best_wall = min(best_wall, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return len(frames) / best_wall, len(frames) / best_cpu
 
 
 def main() -> None:
@@ -90,10 +92,11 @@ def main() -> None:
     }
     targets = {"ab3dmot": 1000.0, "detflowtrack+oracle": 200.0}
     for name, make in trackers.items():
-        fps = time_tracker(make, frames, args.repeats if "icp" not in name else 1)
-        line = f"{name:22s} {fps:9.1f} frames/s"
+        wall, cpu = time_tracker(make, frames, args.repeats if "icp" not in name else 1)
+        line = f"{name:22s} {wall:9.1f} frames/s wall {cpu:9.1f} frames/s cpu"
         if name in targets:
-            line += f"   target {targets[name]:.0f}, ratio {fps / targets[name]:.2f}"
+            t = targets[name]
+            line += f"   target {t:.0f}, ratio {wall / t:.2f} wall, {cpu / t:.2f} cpu"
         print(line)
 
 
