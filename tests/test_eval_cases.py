@@ -30,7 +30,7 @@ def _obj(frame: int, tid: int, typ: str, x: float, y: float, **kw: float) -> dic
     return {"frame": frame, "id": tid, "type": typ, "x": x, "y": y, "z": kw.get("z", -0.9),
             "l": kw.get("l", CAR[0]), "w": kw.get("w", CAR[1]), "h": kw.get("h", CAR[2]),
             "yaw": kw.get("yaw", 0.0), "occ": int(kw.get("occ", 0)), "trunc": int(kw.get("trunc", 0)),
-            "score": kw.get("score", 1.0)}
+            "score": kw.get("score", 1.0), "no2d": bool(kw.get("no2d", False))}
 
 
 def _track(tid: int, typ: str, x: float, y: float, frames: int = 2, **kw: float) -> list[dict]:
@@ -46,6 +46,7 @@ def _lines(objs: list[dict], with_score: bool) -> list[str]:
     df = lidar_boxes_to_labels(boxes, calib, [o["type"] for o in objs], [o["id"] for o in objs],
                                [o["frame"] for o in objs], occluded=[o["occ"] for o in objs],
                                truncated=[o["trunc"] for o in objs], scores=[o["score"] for o in objs])
+    df.loc[[o["no2d"] for o in objs], ["x1", "y1", "x2", "y2"]] = 0.0  # a lidar-only tracker's row
     cols = ["frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",
             "h", "w", "l", "x", "y", "z", "ry"] + (["score"] if with_score else [])
     return [" ".join(str(v) if isinstance(v, (str, int, np.integer)) else f"{v:.9f}" for v in row)
@@ -145,6 +146,22 @@ def test_ignored_rows(tmp_path: Path, sim: str) -> None:
     assert res.per_sequence["trk"]["car"]["0000"]["GT_Dets"] == 1
     assert res.per_sequence["trk"]["car"]["0000"]["Dets"] == 1
     _check(res.summary["trk"]["cyclist"], {"DetPr": 50, "DetRe": 100, "MOTA": 0})
+
+
+@pytest.mark.parametrize("sim", ["bev", "3d"])
+def test_rows_without_image_box_are_projected(tmp_path: Path, sim: str) -> None:
+    """bev / 3d: a tracker row with an empty image box gets its 3D box's projection for the height and
+    DontCare rules: the false positive counts in the open and is removed inside a DontCare region."""
+    fp = _obj(0, 7, "Car", 20.0, -6.0, no2d=True)
+    gt = _track(0, "Car", 15.0, 2.0)
+    trk = [*_track(0, "Car", 15.0, 2.0, no2d=True), fp]
+    root, trackers = make_case(tmp_path, gt, trk, 2)
+    _check(evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"], {"DetPr": 200 / 3})
+    x1, y1, x2, y2 = _image_box(fp)
+    region = _dontcare(0, (x1 - 5, y1 - 5, x2 + 5, y2 + 5))
+    root, trackers = make_case(tmp_path / "dc", gt, trk, 2, dontcare=[region])
+    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    _check(s, {"DetPr": 100, "HOTA": 100})
 
 
 def _corners(b: np.ndarray) -> np.ndarray:

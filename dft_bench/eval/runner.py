@@ -153,7 +153,8 @@ def evaluate(
     warnings: list[str] = []
 
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]] = {}
-    with _progress(progress, len(names) * len(seqs)) as advance:
+    with _progress(progress) as bar:
+        advance = _ticker(bar, "evaluating", len(names) * len(seqs))
         for name in names:
             per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
             scored: dict[str, ScoredSequence] = {}
@@ -172,8 +173,9 @@ def evaluate(
                     for m, obj in metric_objs.items()
                 }
                 if "samota" in cfg.metrics:
+                    on_point = _ticker(bar, f"sAMOTA {name} {c}", cfg.samota_points)
                     sam = samota_scores(
-                        {s: _as_3d(scored[s], calibs[s]) for s in seqs}, CLASS_RULES[c], cfg
+                        {s: _as_3d(scored[s], calibs[s]) for s in seqs}, CLASS_RULES[c], cfg, on_point
                     )
                     for key, value in sam.items():
                         per_cls[c][key]["sAMOTA"] = value
@@ -237,11 +239,18 @@ def _counts(res: dict[str, dict[str, Any]]) -> dict[str, float]:
 
 
 @contextlib.contextmanager
-def _progress(show: bool, total: int) -> Iterator[Callable[[], None]]:
-    """A rich progress bar over (tracker, sequence) units when ``show``; a no-op otherwise."""
+def _progress(show: bool) -> Iterator[Progress | None]:
+    """A transient rich progress display when ``show``, else None."""
     if not show:
-        yield lambda: None
+        yield None
         return
     with Progress(transient=True) as bar:
-        task = bar.add_task("evaluating", total=total)
-        yield lambda: bar.advance(task)
+        yield bar
+
+
+def _ticker(bar: Progress | None, label: str, total: int) -> Callable[[], None]:
+    """A new task on ``bar`` and the function that advances it (a no-op without a bar)."""
+    if bar is None:
+        return lambda: None
+    task = bar.add_task(label, total=total)
+    return lambda: bar.advance(task)

@@ -18,6 +18,7 @@ matches to ignored ground truth), and CLEAR is TrackEval's.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -89,10 +90,13 @@ def recall_thresholds(scores: list[float], num_gt: int, points: int) -> tuple[li
 
 
 def samota_scores(
-    sequences: dict[str, ScoredSequence], rule: ClassRule, cfg: EvalConfig
+    sequences: dict[str, ScoredSequence],
+    rule: ClassRule,
+    cfg: EvalConfig,
+    on_point: Callable[[], None] | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{"COMBINED_SEQ": {"sAMOTA", "AMOTA", "AMOTP"}}`` (fractions) of one class over the sequences,
-    which must carry 3D IoU similarity."""
+    which must carry 3D IoU similarity; ``on_point`` is called after each recall point is scored."""
     clear = trackeval.metrics.CLEAR({"THRESHOLD": cfg.samota_iou, "PRINT_CONFIG": False})
     averaged, frames = {}, {}
     for s, sc in sequences.items():
@@ -116,6 +120,8 @@ def samota_scores(
                 res[s] = eval_clear(clear, data)
             combined[thr] = clear.combine_sequences(res)
         comb = combined[thr]
+        if on_point is not None:
+            on_point()
         errors = comb["CLR_FN"] + comb["CLR_FP"] + comb["IDSW"]
         totals["AMOTA"] += 1.0 - errors / num_gt
         totals["sAMOTA"] += min(1.0, max(0.0, 1.0 - (errors - (1.0 - r) * num_gt) / (r * num_gt)))
