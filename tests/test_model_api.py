@@ -75,3 +75,26 @@ def test_import_dft_bench_without_torch() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from dft_data.synth.config import SynthConfig
+    from dft_data.synth.writer import synthesize
+
+    return synthesize(tmp_path_factory.mktemp("model") / "root", SynthConfig(n_seqs=1, n_frames=2), seed=5)
+
+
+def test_cli_model_eval_on_a_synthetic_pair(tiny_root: Path, tmp_path: Path) -> None:
+    from dft_cli.main import app
+    from typer.testing import CliRunner
+
+    out = tmp_path / "scores.json"
+    result = CliRunner().invoke(app, ["model-eval", str(tiny_root), "--seqs", "0", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    scores = json.loads(out.read_text())
+    assert scores["pairs"] == 1 and scores["inbox_points"] > 0
+    assert scores["epe3d_inbox_model_m"] >= 0 and scores["epe3d_inbox_icp_m"] >= 0
+    assert set(scores["ap_r40_percent"]) == {"Car", "Pedestrian", "Cyclist"}
+    bad = CliRunner().invoke(app, ["model-eval", str(tiny_root), "--seqs", "7"])
+    assert bad.exit_code == 2 and "0007" in bad.output

@@ -129,7 +129,7 @@ def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> 
     model = build_network(cfg.model)
     try:
         state = torch.load(wpath, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError) as e:
+    except Exception as e:  # a bad file raises OSError, RuntimeError or the unpickler's own error
         raise DftInputError(wpath, f"cannot read weights: {e}") from None
     try:
         model.load_state_dict(state)
