@@ -216,7 +216,7 @@ MIN_BOXES_WITH_POINTS = 0.5
 
 @dataclass(frozen=True)
 class Problem:
-    """One finding of :func:`validate_tracking_root`, naming the file (and line) it is about."""
+    """One finding of a validation, naming the file (and line) it is about."""
 
     severity: str
     path: Path
@@ -225,6 +225,23 @@ class Problem:
 
     def where(self) -> str:
         return f"{self.path}:{self.line}" if self.line is not None else str(self.path)
+
+
+def _count(problems: tuple[Problem, ...], severity: str) -> int:
+    return sum(p.severity == severity for p in problems)
+
+
+def _exit_code(problems: tuple[Problem, ...]) -> int:
+    """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
+    return 2 if _count(problems, "error") else 1 if _count(problems, "mismatch") else 0
+
+
+def _problems_json(problems: tuple[Problem, ...]) -> dict[str, object]:
+    return {
+        "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
+                     for p in problems],
+        "counts": {sev: _count(problems, sev) for sev in SEVERITIES},
+    }
 
 
 @dataclass(frozen=True)
@@ -256,12 +273,12 @@ class RootReport:
     problems: tuple[Problem, ...]
 
     def count(self, severity: str) -> int:
-        return sum(p.severity == severity for p in self.problems)
+        return _count(self.problems, severity)
 
     @property
     def exit_code(self) -> int:
         """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
-        return 2 if self.count("error") else 1 if self.count("mismatch") else 0
+        return _exit_code(self.problems)
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -274,9 +291,7 @@ class RootReport:
                  "boxes_checked": s.boxes_checked, "boxes_with_points": s.boxes_with_points}
                 for s in self.sequences
             ],
-            "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
-                         for p in self.problems],
-            "counts": {sev: self.count(sev) for sev in SEVERITIES},
+            **_problems_json(self.problems),
         }
 
 
@@ -298,7 +313,7 @@ def frame_ranges(frames: list[int] | tuple[int, ...]) -> str:
 
 def _label_line_numbers(path: Path) -> list[int]:
     """1-based file line of each label row (the DataFrame skips blank lines)."""
-    return [i for i, line in enumerate(path.read_text().splitlines(), start=1) if line.strip()]
+    return read_rows(path)[1]
 
 
 def _check_labels(path: Path, df: pd.DataFrame, problems: list[Problem]) -> None:
@@ -521,22 +536,19 @@ class ObjectReport:
     problems: tuple[Problem, ...]
 
     def count(self, severity: str) -> int:
-        return sum(p.severity == severity for p in self.problems)
+        return _count(self.problems, severity)
 
     @property
     def exit_code(self) -> int:
-        """2 when a file is malformed, 1 when parts disagree, 0 otherwise."""
-        return 2 if self.count("error") else 1 if self.count("mismatch") else 0
+        """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
+        return _exit_code(self.problems)
 
     def to_json(self) -> dict[str, object]:
         return {
             "root": str(self.root), "layout": "nested" if self.nested else "flat", "frames": self.frames,
             "scans": self.scans, "label_files": self.label_files, "calib_files": self.calib_files,
             "label_rows": self.label_rows, "class_rows": self.class_rows, "boxes_checked": self.boxes_checked,
-            "boxes_with_points": self.boxes_with_points,
-            "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
-                         for p in self.problems],
-            "counts": {sev: self.count(sev) for sev in SEVERITIES},
+            "boxes_with_points": self.boxes_with_points, **_problems_json(self.problems),
         }
 
 
