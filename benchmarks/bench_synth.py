@@ -45,10 +45,11 @@ def main() -> None:
     scanner = Scanner(world, config)
     n_rays = len(scanner.directions)
     scanner.render(0, np.random.default_rng(0))  # warm up
-    render_ms, frame_ms, n_points = [], [], []
+    render_ms, frame_ms, cpu_ms, n_points = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for t in range(args.frames):
             rng = np.random.default_rng([args.seed, 0, t])
+            c0 = time.process_time()
             t0 = time.perf_counter()
             scan = scanner.render(t, rng)
             t1 = time.perf_counter()
@@ -57,6 +58,7 @@ def main() -> None:
             write_velodyne(Path(tmp) / f"{t:06d}.bin", scan.points)
             write_npz(Path(tmp) / f"{t:06d}.npz", flow=flow, valid=valid, track_id=scan.track_id)
             t2 = time.perf_counter()
+            cpu_ms.append(1e3 * (time.process_time() - c0))
             render_ms.append(1e3 * (t1 - t0))
             frame_ms.append(1e3 * (t2 - t0))
             n_points.append(len(scan.points))
@@ -74,6 +76,10 @@ def main() -> None:
         f"{n_rays / render * 1e3 / 1e6:.2f} M rays/s"
     )
     print(f"whole frame (render + labels + true flow + writes): median {frame:.1f} ms a frame")
+    print(
+        f"whole frame CPU time (all threads; a busy machine inflates wall time): median "
+        f"{float(np.median(cpu_ms)):.1f} ms a frame"
+    )
     print(
         f"share of the 1 s budget: render {render / 1e3:.3f}, whole frame {frame / 1e3:.3f} "
         f"({1e3 / frame:.1f}x under budget)"

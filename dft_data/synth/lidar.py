@@ -72,8 +72,12 @@ class Scanner:
         """Frame t of the world, with noise and dropout drawn from ``rng``."""
         cfg, world = self.config, self.world
         pose = world.world_SE3_lidar[t]
-        dirs_w = self.directions @ pose[:3, :3].T
-        rays = np.hstack([np.broadcast_to(pose[:3, 3], dirs_w.shape), dirs_w]).astype(np.float32)
+        d = self.directions  # rotated without BLAS: a (N, 3) @ (3, 3) product is slower through it
+        rot = pose[:3, :3]
+        dirs_w = d[:, 0:1] * rot[:, 0] + d[:, 1:2] * rot[:, 1] + d[:, 2:3] * rot[:, 2]
+        rays = np.empty((len(d), 6), dtype=np.float32)
+        rays[:, :3] = pose[:3, 3]
+        rays[:, 3:] = dirs_w
         rays_t = o3d.core.Tensor(rays)
         index = np.array([i for i, a in enumerate(world.agents) if a.present[t]], dtype=np.int64)
         present = [world.agents[i] for i in index]
@@ -99,8 +103,10 @@ class Scanner:
         if k:
             first = np.bincount(geom[on_agent & in_range], minlength=k)
             hits[index] = first[:k]
-            lists = agent_scene.list_intersections(rays_t)
-            ray_ids = lists["ray_ids"].numpy().astype(np.int64)
+            # only rays whose first actor hit is finite can meet an actor at all
+            meets = np.nonzero(np.isfinite(t_a))[0]
+            lists = agent_scene.list_intersections(o3d.core.Tensor(rays[meets]))
+            ray_ids = meets[lists["ray_ids"].numpy().astype(np.int64)]
             gids = lists["geometry_ids"].numpy().astype(np.int64)
             ok = lists["t_hit"].numpy() < cfg.max_range_m
             pairs = np.unique(ray_ids[ok] * k + gids[ok])
