@@ -14,6 +14,7 @@ label ``--copies`` hard-linked copies of the sequence (more pairs without more s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import tempfile
 import time
@@ -22,8 +23,16 @@ from pathlib import Path
 import numpy as np
 
 from dft_data.atomic import write_npz
-from dft_data.flow.labels import FlowLabels, grow_boxes
-from dft_data.flow.pipeline import FlowConfig, PairJob, flow_npz_arrays, label_pair, plan_sequence, run_flow
+from dft_data.flow.labels import DEFAULT_BOX_MARGIN, FlowLabels, grow_boxes
+from dft_data.flow.pipeline import (
+    FlowConfig,
+    PairJob,
+    flow_npz_arrays,
+    job_labels,
+    label_pair,
+    plan_sequence,
+    run_flow,
+)
 from dft_data.geometry import points_in_boxes, points_to_box_local
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
@@ -97,18 +106,24 @@ def bench_speed(root: TrackingRoot, seq: str, repeats: int, copies: int, tmp: Pa
     print(f"2 workers / 1 worker: {rates[2] / rates[1]:.2f}x")
 
 
+def _truth_ids(root: TrackingRoot, seq: str, job: PairJob) -> np.ndarray:
+    with np.load(root.base / "sim_flow" / seq / f"{job.frame_tm1:06d}.npz") as z:
+        return z["track_id"]
+
+
 def margin_study(root: TrackingRoot, seq: str) -> None:
     """Object points caught by their own box vs background points taken, as a function of the margin."""
     plan = plan_sequence(root, seq, Path("unused"), FlowConfig(box_margin=0.0))
     print("synthetic world (simulator truth): margin grown in all directions vs in length and width only")
-    print(f"{'margin m':>8} {'mode':>10} {'object pts caught':>18} {'missed':>7} {'background taken':>17}")
+    print(f"{'margin m':>8} {'mode':>10} {'object pts caught':>18} {'missed':>7} {'background taken':>17}"
+          f" (of {sum(int(np.isin(_truth_ids(root, seq, j), j.track_ids_tm1).sum()) for j in plan.jobs)}"
+          " object points)")
     for mode in ("all", "horizontal"):
         for margin in (0.0, 0.02, 0.05, 0.1, 0.2):
             own = caught = taken = 0
             for job in plan.jobs:
                 pts = read_velodyne(job.scan_path)
-                with np.load(root.base / "sim_flow" / seq / f"{job.frame_tm1:06d}.npz") as z:
-                    tid = z["track_id"]
+                tid = _truth_ids(root, seq, job)
                 if mode == "all":
                     idx = points_in_boxes(pts, job.boxes_tm1, margin)
                 else:
@@ -120,6 +135,19 @@ def margin_study(root: TrackingRoot, seq: str) -> None:
                 taken += int(((tid < 0) & (got >= 0)).sum())
             share = 100 * caught / max(own, 1)
             print(f"{margin:8.2f} {mode:>10} {share:17.2f}% {own - caught:7d} {taken:17d}")
+    print(f"ground clearance (margin {DEFAULT_BOX_MARGIN} m in length and width): bottom slab made invalid")
+    print(f"{'clearance m':>11} {'object pts invalid':>19} {'background still labelled':>26}")
+    for clearance in (0.0, 0.02, 0.03, 0.05, 0.1, 0.2):
+        lost = kept_bg = 0
+        for job in plan.jobs:
+            pts = read_velodyne(job.scan_path)
+            tid = _truth_ids(root, seq, job)
+            job_c = dataclasses.replace(job, box_margin=DEFAULT_BOX_MARGIN, ground_clearance=clearance)
+            lab = job_labels(job_c, pts)
+            own = (lab.track_id >= 0) & (lab.track_id == tid)
+            lost += int((own & ~lab.valid & np.isin(lab.track_id, job.track_ids_t)).sum())
+            kept_bg += int(((tid < 0) & (lab.track_id >= 0) & lab.valid).sum())
+        print(f"{clearance:11.2f} {lost:19d} {kept_bg:26d}")
     if not KITTI_OBJECT.is_dir():
         return
     print("real KITTI object frames: points in the side shell (length / width grown), by height above bottom")
@@ -130,6 +158,10 @@ def margin_study(root: TrackingRoot, seq: str) -> None:
         boxes = labels_to_lidar_boxes(df, obj.calib(frame))
         pts = np.asarray(obj.read_scan(frame))[:, :3].astype(np.float64)
         inside = points_in_boxes(pts, boxes)
+        h_in = np.concatenate([points_to_box_local(pts[inside == j], boxes[j])[:, 2] + boxes[j, 5] / 2
+                               for j in range(len(boxes))])
+        print(f"  frame {frame:06d}: in-box points within 0.03 / 0.05 m of the bottom face: "
+              f"{(h_in < 0.03).sum()} / {(h_in < 0.05).sum()} of {len(h_in)}")
         for margin in (0.02, 0.05, 0.1):
             grown = points_in_boxes(pts, grow_boxes(boxes, margin))
             shell = (inside < 0) & (grown >= 0)

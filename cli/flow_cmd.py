@@ -22,12 +22,13 @@ from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import normalise_sequence, resolve_sequences
 
 
-def _config(method: str, classes: str | None, box_margin: float, stride: int) -> FlowConfig:
+def _config(method: str, classes: str | None, box_margin: float, stride: int, clearance: float) -> FlowConfig:
     if method not in METHODS:
         raise DftInputError("--method", f"must be one of {', '.join(METHODS)}, got {method!r}")
     try:
         chosen = tuple(classes.split(",")) if classes else FlowConfig().classes
-        return FlowConfig(method=method, classes=chosen, box_margin=box_margin, stride=stride)  # type: ignore[arg-type]
+        return FlowConfig(method=method, classes=chosen, box_margin=box_margin, stride=stride,  # type: ignore[arg-type]
+                          ground_clearance=clearance)
     except ValueError as e:
         raise DftInputError("options", str(e)) from None
 
@@ -48,6 +49,9 @@ def flow(
         float, typer.Option(help="Grows box length and width (m each side, not height) for point membership.")
     ] = DEFAULT_BOX_MARGIN,
     stride: Annotated[int, typer.Option(min=1, help="Pairs (t-K, t).")] = 1,
+    ground_clearance: Annotated[
+        float, typer.Option(help="Points lower than this (m) above a box's bottom get valid False (0: off).")
+    ] = 0.0,
     scheduler: Annotated[
         str | None, typer.Option(help="Dask scheduler tcp://HOST:PORT: run the pairs on that cluster.")
     ] = None,
@@ -55,7 +59,7 @@ def flow(
 ) -> None:
     """Scene-flow labels of every frame pair from the tracklets (resumable; same bytes on any workers)."""
     with input_errors():
-        config = _config(method, classes, box_margin, stride)
+        config = _config(method, classes, box_margin, stride, ground_clearance)
         tr = TrackingRoot(root)
         sequences = resolve_sequences(split, seqs, available=tr.sequences())
         manifest = run_flow(tr, out, sequences, config, workers=workers, scheduler=scheduler,

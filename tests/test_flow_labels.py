@@ -88,6 +88,16 @@ def test_margin_grows_length_and_width_not_height() -> None:
     assert lab.track_id.tolist() == [2, 2, -1, -1]  # beside: in; 3 cm below the bottom / above the top: out
 
 
+def test_ground_clearance_invalidates_the_bottom_slab() -> None:
+    b0 = _box(10, 0, 0.0, z=0.75)  # bottom face at z = 0
+    p = np.array([[10.0, 0.0, 0.02], [10.0, 0.0, 0.06], [10.0, 0.0, 1.0], [20.0, 0.0, 0.0]])
+    lab = compute_flow(p, b0, [1], _box(11, 0, 0.0, z=0.75), [1], SE3.identity(), ground_clearance=0.05)
+    assert lab.valid.tolist() == [False, True, True, True] and lab.track_id.tolist() == [1, 1, 1, -1]
+    assert (lab.flow[0] == 0).all() and lab.flow[1, 0] == pytest.approx(1.0)
+    off = compute_flow(p, b0, [1], _box(11, 0, 0.0, z=0.75), [1], SE3.identity())
+    assert off.valid.all()
+
+
 def test_excluded_class_points_are_invalid_and_margin_grows_boxes() -> None:
     p = np.array([[10.0, 0.0, 0.0], [30.0, 0.0, 0.0], [12.04, 0.0, 0.0]])
     lab = compute_flow(p, _box(10, 0, 0), [2], _box(11, 0, 0), [2], SE3.identity(), box_margin=0.05,

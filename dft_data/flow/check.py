@@ -12,6 +12,7 @@ lidar frames (the rotation a label has to reproduce, ego rotation included).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,9 +125,7 @@ def _sources(flow_dirs: Sequence[Path], compare: bool) -> list[_Source]:
         if man is None:
             raise DftInputError(Path(d) / "manifest.json", "no flow manifest: is this a `dft flow` output?")
         try:
-            opts = man["options"]
-            config = FlowConfig(method=opts["method"], classes=tuple(opts["classes"]),
-                                box_margin=float(opts["box_margin"]), stride=int(opts["stride"]))
+            config = FlowConfig.from_options(man["options"])
             ego_known = {str(k): bool(v) for k, v in man["ego_known"].items()}
         except (KeyError, TypeError, ValueError) as e:
             raise DftInputError(Path(d) / "manifest.json", f"malformed flow manifest: {e}") from e
@@ -135,8 +134,7 @@ def _sources(flow_dirs: Sequence[Path], compare: bool) -> list[_Source]:
         out.append(_Source(name, Path(d), config, ego_known, stored=True))
         if compare:
             other = next(m for m in METHODS if m != config.method)
-            cfg = FlowConfig(method=other, classes=config.classes, box_margin=config.box_margin,
-                             stride=config.stride)  # type: ignore[arg-type]
+            cfg = dataclasses.replace(config, method=other)
             out.append(_Source(f"{other} (computed)" if other in names | {name} else other, Path(d), cfg,
                                ego_known, stored=False))
     return out

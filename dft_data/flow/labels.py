@@ -8,6 +8,7 @@ position at frame t in frame t's lidar coordinates (ego motion included):
   ``translation``: ``p~ = p + (c_t - c_tm1)`` (PointTrackNet's label); ``valid`` True;
 - in the box of a track without a box at t: ``valid`` False (the object left or the track ended);
 - in a box of an excluded class (``exclude_boxes_tm1``): ``valid`` False, ``track_id`` -1;
+- with ``ground_clearance`` > 0, in the bottom slab of a box: ``valid`` False (mostly ground points);
 - anywhere else (background): ``p~ = lidar_t_SE3_lidar_tm1 @ p``, ``valid`` True when the ego motion
   is known, else flow 0 and ``valid`` False.
 
@@ -109,13 +110,16 @@ def compute_flow(
     method: Method = "transformation",
     box_margin: float = DEFAULT_BOX_MARGIN,
     exclude_boxes_tm1: NDArray[np.floating] | None = None,
+    ground_clearance: float = 0.0,
 ) -> FlowLabels:
     """Scene-flow labels of frame t-1's points (see the module docstring for the rules).
 
     points_tm1: (N, >=3) lidar t-1 (x, y, z read); boxes_tm1: (M, 7) lidar t-1 with track ids (M,);
     boxes_t: (K, 7) lidar t with track ids (K,); lidar_t_SE3_lidar_tm1: the ego motion or None when
     unknown; box_margin (m) grows every box's length and width on each side for the point membership;
-    exclude_boxes_tm1: (L, 7) boxes of classes not labelled, their points get ``valid`` False.
+    exclude_boxes_tm1: (L, 7) boxes of classes not labelled, their points get ``valid`` False;
+    ground_clearance (m): points of a box lower than this above its bottom face get ``valid`` False (they
+    are mostly ground: the bottom face lies on it); 0 keeps the paper's rule.
     """
     if method not in METHODS:
         raise ValueError(f"unknown flow method {method!r}; expected one of {METHODS}")
@@ -146,8 +150,11 @@ def compute_flow(
 
     idx = points_in_boxes(p, grow_boxes(b0, box_margin)) if m else np.full(n, -1, dtype=np.int32)
     excluded = np.zeros(n, dtype=bool)
+    if ground_clearance > 0.0 and m:
+        j = np.maximum(idx, 0)
+        excluded = (idx >= 0) & (p[:, 2] - (b0[j, 2] - b0[j, 5] / 2) < ground_clearance)
     if exclude_boxes_tm1 is not None and len(exclude_boxes_tm1):
-        excluded = (idx < 0) & (points_in_boxes(p, grow_boxes(exclude_boxes_tm1, box_margin)) >= 0)
+        excluded |= (idx < 0) & (points_in_boxes(p, grow_boxes(exclude_boxes_tm1, box_margin)) >= 0)
     flow, valid, track_id = label_points(p, idx, rot, trans, box_valid, ids0, excluded)
     return FlowLabels(flow=flow, valid=valid, track_id=track_id)
 

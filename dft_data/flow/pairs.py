@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,11 +72,11 @@ def load_pair(
     ego_known = root.has_oxts(seq)
     manifest = read_manifest(Path(flow_dir)) if flow_dir is not None else None
     if manifest is not None:
-        opts = manifest.get("options", {})
-        config = FlowConfig(method=opts.get("method", method),
-                            classes=tuple(opts.get("classes", config.classes)),
-                            box_margin=float(opts.get("box_margin", box_margin)), stride=stride)
-        ego_known = bool(manifest.get("ego_known", {}).get(seq, ego_known))
+        try:
+            config = dataclasses.replace(FlowConfig.from_options(manifest["options"]), stride=stride)
+            ego_known = bool(manifest["ego_known"].get(seq, ego_known))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise DftInputError(Path(flow_dir) / "manifest.json", f"malformed flow manifest: {e}") from e
     points1 = np.array(root.read_scan(seq, frame_tm1))
     points2 = np.array(root.read_scan(seq, frame_t))
     boxes = _pair_boxes(root, seq, (frame_tm1, frame_t), config)

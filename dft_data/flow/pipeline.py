@@ -44,6 +44,7 @@ class FlowConfig:
     classes: tuple[str, ...] = DEFAULT_CLASSES
     box_margin: float = DEFAULT_BOX_MARGIN
     stride: int = 1
+    ground_clearance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -52,12 +53,22 @@ class FlowConfig:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
         if not self.box_margin >= 0.0:
             raise ValueError(f"box margin must be >= 0 m, got {self.box_margin}")
+        if not self.ground_clearance >= 0.0:
+            raise ValueError(f"ground clearance must be >= 0 m, got {self.ground_clearance}")
         object.__setattr__(self, "classes", resolve_classes(self.classes))
         object.__setattr__(self, "box_margin", float(self.box_margin))
+        object.__setattr__(self, "ground_clearance", float(self.ground_clearance))
 
     def options(self) -> dict[str, Any]:
         return {"method": self.method, "classes": list(self.classes), "box_margin": self.box_margin,
-                "stride": self.stride}
+                "stride": self.stride, "ground_clearance": self.ground_clearance}
+
+    @staticmethod
+    def from_options(options: dict[str, Any]) -> FlowConfig:
+        """The config of a manifest's ``options`` (KeyError / TypeError / ValueError when malformed)."""
+        return FlowConfig(method=options["method"], classes=tuple(options["classes"]),
+                          box_margin=float(options["box_margin"]), stride=int(options["stride"]),
+                          ground_clearance=float(options.get("ground_clearance", 0.0)))
 
 
 @dataclass(frozen=True)
@@ -81,6 +92,7 @@ class PairJob:
     lidar_t_SE3_lidar_tm1: NDArray[np.float64] | None
     method: Method
     box_margin: float
+    ground_clearance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -115,7 +127,8 @@ def job_labels(job: PairJob, points_tm1: NDArray[np.floating]) -> FlowLabels:
     """The labels of a job's pair for the points (N, >=3) of frame t-1."""
     ego = None if job.lidar_t_SE3_lidar_tm1 is None else SE3.from_matrix(job.lidar_t_SE3_lidar_tm1)
     return compute_flow(points_tm1, job.boxes_tm1, job.track_ids_tm1, job.boxes_t, job.track_ids_t, ego,
-                        method=job.method, box_margin=job.box_margin, exclude_boxes_tm1=job.exclude_tm1)
+                        method=job.method, box_margin=job.box_margin, exclude_boxes_tm1=job.exclude_tm1,
+                        ground_clearance=job.ground_clearance)
 
 
 def label_pair(job: PairJob) -> dict[str, int]:
@@ -185,7 +198,7 @@ def make_job(
         seq=seq, frame_tm1=tm1, frame_t=t, scan_path=scan_path, out_path=out_path,
         boxes_tm1=b0.boxes, track_ids_tm1=b0.track_ids, boxes_t=b1.boxes, track_ids_t=b1.track_ids,
         exclude_tm1=boxes.excluded_at(tm1).boxes, lidar_t_SE3_lidar_tm1=ego,
-        method=config.method, box_margin=config.box_margin,
+        method=config.method, box_margin=config.box_margin, ground_clearance=config.ground_clearance,
     )
 
 
