@@ -32,6 +32,7 @@ from dft_data.augment import (
 )
 from dft_data.augment.global_steps import flip_map, rotation_map, scaling_map
 from dft_data.augment.gt_sampling import box_index, near_mask
+from dft_data.augment.occlusion import range_cells
 from dft_data.errors import DftInputError
 from dft_data.flow.labels import compute_flow
 from dft_data.geometry import (
@@ -431,3 +432,30 @@ def test_prefilters_match_exact(seed: int, k: int) -> None:
         [centres, rng.uniform(-1, 1, k), rng.uniform(0.5, 6, (k, 3)), rng.uniform(-3, 3, k)]
     )
     np.testing.assert_array_equal(box_index(pts, boxes), points_in_boxes(pts, boxes))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 100.0), st.integers(1, 30))
+def test_ground_heights_match_numpy(seed: int, q: float, min_points: int) -> None:
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack([rng.uniform(-10, 10, (800, 2)), rng.normal(-1.7, 0.3, 800)])
+    centres, radii = rng.uniform(-10, 10, (6, 2)), rng.uniform(0.2, 3.0, 6)
+    got = ground_heights(pts, centres, radii, q, min_points)
+    for j in range(6):
+        z = pts[np.hypot(*(pts[:, :2] - centres[j]).T) <= radii[j], 2]
+        if len(z) < min_points:
+            assert np.isnan(got[j])
+        else:
+            assert got[j] == np.percentile(z, q, method="lower")
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_range_cells_match_numpy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-50, 50, (500, 3))
+    keys, r = range_cells(xyz, 0.2, 0.45)
+    az = np.floor((np.arctan2(xyz[:, 1], xyz[:, 0]) + np.pi) / np.deg2rad(0.2)).astype(np.int64)
+    el = np.floor((np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])) + np.pi / 2) / np.deg2rad(0.45))
+    np.testing.assert_array_equal(keys, az * (int(np.ceil(180 / 0.45)) + 1) + el.astype(np.int64))
+    np.testing.assert_allclose(r, np.linalg.norm(xyz, axis=1), rtol=1e-12)
