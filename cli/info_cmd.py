@@ -96,9 +96,9 @@ def _is_object_root(root: Path, subset: str) -> bool:
     return any((base / "label_2").is_dir() and not (base / "label_02").is_dir() for base in bases)
 
 
-def _progress() -> Progress:
+def _progress(enabled: bool) -> Progress:
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn())
-    return Progress(*columns, console=console, transient=True)
+    return Progress(*columns, console=console, transient=True, disable=not (enabled and console.is_terminal))
 
 
 def info(
@@ -117,16 +117,16 @@ def info(
         report: RootReport | ObjectReport
         if _is_object_root(root, subset):
             objects = ObjectRoot(root, subset=subset)
-            with _progress() as bar:
-                task = bar.add_task("checking frames", total=len(objects.frames()), visible=progress)
+            with _progress(progress) as bar:
+                task = bar.add_task("checking frames", total=len(objects.frames()))
                 report = validate_object_root(objects, on_frame=lambda _f: bar.advance(task),
                                               box_check_frames=box_check_frames)
             tables = _object_tables(report)
             kind = "object"
         else:
             tracking = TrackingRoot(root, subset=subset)
-            with _progress() as bar:
-                task = bar.add_task("checking sequences", total=len(tracking.sequences()), visible=progress)
+            with _progress(progress) as bar:
+                task = bar.add_task("checking sequences", total=len(tracking.sequences()))
                 report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task),
                                                 box_check_frames=box_check_frames)
             tables = [_sequence_table(report)] if report.sequences else []
