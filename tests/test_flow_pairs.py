@@ -50,6 +50,9 @@ def test_load_pair_translation_stride_and_errors(tmp_path: Path) -> None:
     run_flow(root, tmp_path / "flow", ["0000"], FlowConfig(), progress=False)
     with pytest.raises(DftInputError, match="not 2"):
         load_pair(root, "0000", 0, flow_dir=tmp_path / "flow", stride=2)
+    (tmp_path / "flow" / "0000" / "000000.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(DftInputError, match="not a readable flow npz"):
+        load_pair(root, "0000", 0, flow_dir=tmp_path / "flow")
     (tmp_path / "flow" / "0000" / "000001.npz").unlink()
     with pytest.raises(DftInputError, match="no flow labels"):
         load_pair(root, "0000", 1, flow_dir=tmp_path / "flow")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -144,7 +145,7 @@ def read_flow_npz(path: str | Path) -> dict[str, Any]:
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise DftInputError(path, f"not a readable flow npz: {e}") from e
     need = ("flow", "valid", "track_id", "frame_to", "method", "lidar_t_SE3_lidar_tm1")
     missing = [k for k in need if k not in data]
