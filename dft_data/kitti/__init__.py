@@ -6,6 +6,8 @@ from dft_data.kitti.detections import read_ab3dmot_detections, write_ab3dmot_det
 from dft_data.kitti.labels import (
     LABEL_COLUMNS,
     OBJECT_COLUMNS,
+    OBJECT_TYPES,
+    TRACKING_TYPES,
     LabelRow,
     iter_label_rows,
     label_rows_to_frame,
@@ -26,15 +28,17 @@ from dft_data.kitti.oxts import (
     world_SE3_imu_to_oxts,
     write_oxts,
 )
-from dft_data.kitti.root import ObjectRoot, TrackingRoot
-from dft_data.kitti.splits import SPLITS, read_seqmap, resolve_sequences, write_seqmap
+from dft_data.kitti.root import ObjectRoot, TrackingRoot, validate_object_root, validate_tracking_root
+from dft_data.kitti.splits import SPLITS, read_seqmap, resolve_sequences, split_sequences, write_seqmap
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
 __all__ = [
     "LABEL_COLUMNS",
     "OBJECT_COLUMNS",
+    "OBJECT_TYPES",
     "OXTS_FIELDS",
     "SPLITS",
+    "TRACKING_TYPES",
     "Calib",
     "LabelRow",
     "ObjectRoot",
@@ -56,6 +60,9 @@ __all__ = [
     "read_tracking_labels",
     "read_velodyne",
     "resolve_sequences",
+    "split_sequences",
+    "validate_object_root",
+    "validate_tracking_root",
     "world_SE3_imu_to_oxts",
     "write_ab3dmot_detections",
     "write_calib",
