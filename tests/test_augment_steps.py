@@ -203,12 +203,12 @@ def test_gt_sampling_invariants(db: GTDatabase, seed: int, placement: str, occlu
     assert (points_in_boxes(out.points1[:n_scene], pb1) < 0).all()
     assert (points_in_boxes(out.points1[n_scene:], pb1) >= 0).all()
     assert out.valid[n_scene:].all()
+    counts = np.bincount(points_in_boxes(out.points1[n_scene:], pb1), minlength=a)
+    assert (counts >= cfg.min_points).all()
     if not occlusion:
         assert n_scene == n_keep
         np.testing.assert_array_equal(out.points1[:n_keep], pair.points1[keep1])
         np.testing.assert_array_equal(out.flow[:n_keep], pair.flow[keep1])
-        counts = np.bincount(points_in_boxes(out.points1[n_keep:], pb1), minlength=a)
-        assert (counts >= cfg.min_points).all()
         keep2 = points_in_boxes(pair.points2, pb2) < 0
         np.testing.assert_array_equal(out.points2[: int(keep2.sum())], pair.points2[keep2])
     else:

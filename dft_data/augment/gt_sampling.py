@@ -285,10 +285,13 @@ class GTSampler:
                 range_cells(pair.points1, cfg.range_az_deg, cfg.range_el_deg),
                 range_cells(pair.points2, cfg.range_az_deg, cfg.range_el_deg),
             )
-            # Objects left with fewer than min_points visible points at t-1 are not pasted; the others
-            # only gain visibility without them, so one more pass is final.
-            visible = self._visible_counts(pair, cand, b1[kept], kept, cells[0])
-            kept = kept[visible >= max(cfg.min_points, 1)]
+            # Objects left with fewer than min_points visible points at t-1 are not pasted. Dropping one
+            # gives back the scene points its box removed, which may hide another: repeat until stable.
+            while len(kept):
+                enough = self._visible_counts(pair, cand, b1[kept], kept, cells[0]) >= max(cfg.min_points, 1)
+                if enough.all():
+                    break
+                kept = kept[enough]
         if len(kept) == 0:
             return pair
         return self._paste(pair, cand, b1[kept], b2[kept], kept, cells)
