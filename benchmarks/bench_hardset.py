@@ -4,7 +4,8 @@
 
 Without --root it synthesises a root (dft_data.synth, HDL-64E-like scans of ~130k points) in a temporary
 folder. Each repeat writes to a fresh folder (a rerun into the same one would skip the finished scans);
-the figures are medians over the repeats, the floor and the hard set interleaved.
+the floor and the hard set are interleaved, and both the median and the best of the repeats are printed
+(on a shared machine the best is the steadier figure).
 """
 
 from __future__ import annotations
@@ -72,16 +73,18 @@ def main() -> None:
                 multis.append(hardset_time(root_path, seqs, tmp / f"hsw{r}", args.workers))
             for d in (f"floor{r}", f"hs{r}", f"hsw{r}"):
                 shutil.rmtree(tmp / d, ignore_errors=True)
-        floor, single = statistics.median(floors), statistics.median(singles)
         print(f"scans: {scans} ({points / scans / 1000:.0f}k points each), sequences {','.join(seqs)}")
-        print(f"I/O floor (read + write every scan): {floor:.3f} s  ({1000 * floor / scans:.1f} ms/scan)")
-        print(f"hard set, 1 worker:                 {single:.3f} s  ({1000 * single / scans:.1f} ms/scan)")
+        rows = [("I/O floor (read + write every scan)", floors), ("hard set, 1 worker", singles)]
         if multis:
-            multi = statistics.median(multis)
-            per = 1000 * multi / scans
-            print(f"hard set, {args.workers} workers:                {multi:.3f} s  ({per:.1f} ms/scan)")
-        print(f"ratio hard set / I/O floor (1 worker): {single / floor:.2f}x  (target <= 3x)")
-
+            rows.append((f"hard set, {args.workers} workers", multis))
+        for name, times in rows:
+            med, best = statistics.median(times), min(times)
+            print(f"{name:<38} median {med:.3f} s ({1000 * med / scans:.1f} ms/scan), "
+                  f"min {best:.3f} s ({1000 * best / scans:.1f} ms/scan)")
+        ratio_med = statistics.median(singles) / statistics.median(floors)
+        ratio_min = min(singles) / min(floors)
+        print(f"ratio hard set / I/O floor (1 worker): median {ratio_med:.2f}x, min {ratio_min:.2f}x "
+              "(target <= 3x)")
 
 if __name__ == "__main__":
     main()

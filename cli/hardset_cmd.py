@@ -65,7 +65,7 @@ def hardset(
     cols = ("frames", "targets", "redraws", "reduced", "unmoved", "scans", "points_removed")
     table.add_column("seq")
     for c in cols:
-        table.add_column(c, justify="right")
+        table.add_column(c.replace("points_", ""), justify="right")
     for seq, entry in manifest["sequences"].items():
         table.add_row(seq, *(str(entry[c]) for c in cols))
     table.add_row("all", *(str(manifest["counts"][c]) for c in cols), style="bold")

@@ -69,9 +69,11 @@ def rewrite_labels(
     _, share_old, _ = project_boxes(boxes_old, calib.cam_SE3_lidar, calib.P2, image_size)
     _, share_new, visible = project_boxes(boxes_new, calib.cam_SE3_lidar, calib.P2, image_size)
     for c in _REWRITTEN:
-        out.iloc[rows, out.columns.get_loc(c)] = new[c].to_numpy()
-    all_trunc = labels["truncated"].to_numpy(np.float64)
-    levels = bool(np.all(all_trunc == np.round(all_trunc)))
-    trunc = truncation_after_move(all_trunc[rows], share_old, share_new, levels)
-    out.iloc[rows, out.columns.get_loc("truncated")] = trunc
+        col = out[c].to_numpy(np.float64).copy()
+        col[rows] = new[c].to_numpy()
+        out[c] = col
+    trunc = labels["truncated"].to_numpy(np.float64).copy()
+    levels = bool(np.all(trunc == np.round(trunc)))
+    trunc[rows] = truncation_after_move(trunc[rows], share_old, share_new, levels)
+    out["truncated"] = trunc
     return out, int((~visible).sum())

@@ -88,15 +88,18 @@ def perturb_frame(
     idx = np.flatnonzero(targets)
     if len(idx) == 0:
         return FramePerturbation(pert, b.copy(), 0, 0, reduced, unmoved)
-    overlapping = bev_intersection(b, b) > 0.0
     radius = 0.5 * np.hypot(b[:, 3], b[:, 4])  # BEV bounding circles: disjoint circles, disjoint boxes
+    reach = radius[:, None] + radius[None, :]
+    dist = np.hypot(b[:, None, 0] - b[None, :, 0], b[:, None, 1] - b[None, :, 1])
+    touching = dist <= reach
+    np.fill_diagonal(touching, False)
+    overlapping = touching & (bev_intersection(b, b) > 0.0) if touching.any() else touching
     current = b.copy()
     first = draw_perturbations(rng, len(idx), config)
     # A target whose circle stays clear of every checked box's, however far both move, fits at once.
     checked_pairs = ~overlapping
     np.fill_diagonal(checked_pairs, False)
-    dist = np.hypot(b[:, None, 0] - b[None, :, 0], b[:, None, 1] - b[None, :, 1])
-    isolated = ~np.any(checked_pairs & (dist <= radius[:, None] + radius[None, :] + 2 * config.reach), axis=1)
+    isolated = ~np.any(checked_pairs & (dist <= reach + 2 * config.reach), axis=1)
     redraws = 0
     halvings = 0
     for k, i in enumerate(idx):
@@ -182,28 +185,36 @@ def move_points(
     sel = np.flatnonzero(np.append(changed, False)[owner])  # owner -1 reads the appended False
     if len(sel):
         pose_old, pose_new = box_poses(old), box_poses(new)
-        # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old).
+        # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old) = [Rz(dyaw) | t].
         rot = np.einsum("mij,mkj->mik", pose_new[:, :3, :3], pose_old[:, :3, :3])
         trans = pose_new[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose_old[:, :3, 3])
         o = owner[sel]
-        p = pts[sel, :3].astype(np.float64)
-        pts[sel, :3] = (np.einsum("kij,kj->ki", rot[o], p) + trans[o]).astype(np.float32)
+        c, s, t = rot[o, 0, 0], rot[o, 1, 0], trans[o]
+        x, y = pts[sel, 0].astype(np.float64), pts[sel, 1].astype(np.float64)
+        pts[sel, 0] = c * x - s * y + t[:, 0]
+        pts[sel, 1] = s * x + c * y + t[:, 1]
+        pts[sel, 2] = pts[sel, 2].astype(np.float64) + t[:, 2]
     new_owner = points_in_boxes(pts, new, margin)
     intruder = (new_owner >= 0) & (new_owner != owner)
     # A point deepest in its own box may still lie in a neighbour that overlaps that box (pairs that
-    # overlapped in the input may still do): test those pairs explicitly.
-    both = bev_intersection(new + grow, new + grow) > 0.0
-    np.fill_diagonal(both, False)
-    for j, k in zip(*np.nonzero(both), strict=True):
-        own = np.flatnonzero((owner == j) & ~intruder)
-        if len(own):
-            intruder[own[points_in_boxes(pts[own], new[k : k + 1], margin) >= 0]] = True
+    # overlapped in the input may still do): test those pairs explicitly (bounding circles first).
+    grown = new + grow
+    r = 0.5 * np.hypot(grown[:, 3], grown[:, 4])
+    gap = np.hypot(grown[:, None, 0] - grown[None, :, 0], grown[:, None, 1] - grown[None, :, 1])
+    close = gap <= r[:, None] + r
+    np.fill_diagonal(close, False)
+    if close.any():
+        both = close & (bev_intersection(grown, grown) > 0.0)
+        for j, k in zip(*np.nonzero(both), strict=True):
+            own = np.flatnonzero((owner == j) & ~intruder)
+            if len(own):
+                intruder[own[points_in_boxes(pts[own], new[k : k + 1], margin) >= 0]] = True
     removed = cand[intruder]
     keep[removed] = False
     # np.compress copies the kept rows 5x faster than a boolean row index.
     out = np.compress(keep, src, axis=0).astype(np.float32, copy=False) if len(removed) else np.array(
         src, dtype=np.float32
     )
-    stay = cand[~intruder]
-    out[stay - np.searchsorted(removed, stay)] = pts[~intruder]
+    moved = sel[~intruder[sel]]  # the other candidates kept their coordinates
+    out[cand[moved] - np.searchsorted(removed, cand[moved])] = pts[moved]
     return MovedScan(out, keep, len(sel))

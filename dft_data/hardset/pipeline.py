@@ -110,11 +110,12 @@ def plan_sequence(
     )
     jobs = []
     empty = np.zeros((0, 7))
+    src_dir, dst_dir = str(root.velodyne_dir(seq)), str(out_base / "velodyne" / seq)
     for f in root.scan_frames(seq):
         sel = frame_rows.get(f)
         jobs.append(
             ScanJob(
-                seq, f, root.velodyne_path(seq, f), out_base / "velodyne" / seq / f"{f:06d}.bin",
+                seq, f, Path(f"{src_dir}/{f:06d}.bin"), Path(f"{dst_dir}/{f:06d}.bin"),
                 boxes[sel] if sel is not None else empty, new_boxes[sel] if sel is not None else empty,
                 config.box_margin,
             )
@@ -124,7 +125,8 @@ def plan_sequence(
 
 def rewrite_scan(job: ScanJob) -> None:
     """Read one scan, move its objects' points with their boxes and write it atomically."""
-    moved = move_points(read_velodyne(job.src), job.boxes_old, job.boxes_new, job.margin)
+    # An in-memory copy first: the two passes over the scan then avoid the memory map's page faults.
+    moved = move_points(np.array(read_velodyne(job.src)), job.boxes_old, job.boxes_new, job.margin)
     write_velodyne(job.dst, moved.points)
 
 
