@@ -80,14 +80,14 @@ def _load_rows(path: Path) -> pd.DataFrame:
 def write_sequence(job: SequenceJob, progress: Progress | None = None) -> str:
     """Make one sequence (skipping finished frames) and return its name."""
     root = Path(job.root)
-    world = _world(job)
-    name = world.name
+    name = f"{job.seq:04d}"
     train = root / "training"
     label_path = train / "label_02" / f"{name}.txt"
     if label_path.exists():
         if progress:
-            progress(world.n_frames)
+            progress(job.n_frames)
         return name
+    world = _world(job)
     write_calib(train / "calib" / f"{name}.txt", world.calib, style="tracking")
     if world.ego_known:
         world_SE3_imu = world.world_SE3_lidar @ world.calib.lidar_SE3_imu.as_matrix()
