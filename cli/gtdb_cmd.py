@@ -31,6 +31,8 @@ def _summary(db: GTDatabase, out: Path) -> None:
     if db.pairs is not None:
         tracks = db.pairs[["seq", "track_id"]].drop_duplicates().shape[0]
         console.print(f"{len(db.pairs)} consecutive-frame pairs of {tracks} tracks")
+    for note in db.skipped:
+        console.print(f"skipped {note}")
 
 
 def gtdb(

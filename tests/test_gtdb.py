@@ -176,3 +176,26 @@ def test_bad_inputs(tmp_path: Path) -> None:
         build_gtdb(tmp_path / "empty", tmp_path / "db", "object", progress=False)
     with pytest.raises(ValueError, match="source"):
         build_gtdb(tmp_path / "empty", tmp_path / "db", "nuscenes", progress=False)  # type: ignore[arg-type]
+
+
+def test_missing_scans_are_reported(kitti_tracking: Path, tmp_path: Path) -> None:
+    root = make_tracking_root(tmp_path / "root", kitti_tracking)
+    (root / "training" / "velodyne" / "0000" / "000002.bin").unlink()
+    db = build_gtdb(root, tmp_path / "db", "tracking", progress=False)
+    assert sorted(set(db.objects["frame"])) == [0, 1, 3]
+    assert db.pairs is not None and db.pairs["frame_tm1"].tolist() == [0, 0]
+    assert db.skipped == ("sequence 0000: 1 labelled frames without a scan (2)",)
+    assert GTDatabase.open(tmp_path / "db").skipped == db.skipped
+
+
+def test_object_frame_without_labels_is_reported(kitti_object: Path, tmp_path: Path) -> None:
+    base = tmp_path / "obj" / "training"
+    for part, suffix in (("velodyne", "bin"), ("label_2", "txt"), ("calib", "txt")):
+        (base / part).mkdir(parents=True)
+        for f in (0, 2):
+            if part == "label_2" and f == 2:
+                continue
+            name = f"{f:06d}.{suffix}"
+            (base / part / name).write_bytes((kitti_object / "training" / part / name).read_bytes())
+    db = build_gtdb(tmp_path / "obj", tmp_path / "db", "object", progress=False)
+    assert db.objects["frame"].tolist() == [0] and db.skipped == ("frame 000002: no labels",)

@@ -75,17 +75,23 @@ def _frame(
     return _object_rows(labels, counts, boxes), pts, labels
 
 
-def _object_frames(root: ObjectRoot) -> list[int]:
-    frames = [f for f in root.frames() if root.label_path(f).is_file() and root.velodyne_path(f).is_file()]
+def _object_frames(root: ObjectRoot) -> tuple[list[int], list[str]]:
+    """Frames with a scan and labels, and a note for each frame that lacks one of them."""
+    frames, skipped = [], []
+    for f in root.frames():
+        scan, labels = root.velodyne_path(f).is_file(), root.label_path(f).is_file()
+        if scan and labels:
+            frames.append(f)
+        elif scan or labels:
+            skipped.append(f"frame {f:06d}: {'no labels' if scan else 'no scan'}")
     if not frames:
         raise DftInputError(root.path, "no frame with both a scan and labels")
-    return frames
+    return frames, skipped
 
 
 def _iter_object(
-    root: ObjectRoot, progress: Progress
+    root: ObjectRoot, frames: list[int], progress: Progress
 ) -> Iterator[tuple[pd.DataFrame, list[NDArray[np.float32]]]]:
-    frames = _object_frames(root)
     task = progress.add_task("gtdb object frames", total=len(frames))
     for f in frames:
         rows, pts, _ = _frame(root.read_scan(f), root.labels(f), root.calib(f))
@@ -94,21 +100,28 @@ def _iter_object(
         progress.advance(task)
 
 
-def _tracking_jobs(root: TrackingRoot) -> list[tuple[str, int]]:
-    jobs = []
+def _tracking_jobs(root: TrackingRoot) -> tuple[list[tuple[str, int]], list[str]]:
+    """(sequence, frame) of every labelled frame with a scan, and a note per sequence on the rest."""
+    jobs, skipped = [], []
     for seq in root.sequences():
-        if root.has_labels(seq) and root.has_calib(seq):
-            labelled = set(root.labels(seq)["frame"].tolist())
-            jobs += [(seq, f) for f in root.scan_frames(seq) if f in labelled]
+        if not (root.has_labels(seq) and root.has_calib(seq) and root.has_scans(seq)):
+            skipped.append(f"sequence {seq}: needs labels, a calibration and scans")
+            continue
+        labelled = set(root.labels(seq)["frame"].tolist())
+        scans = set(root.scan_frames(seq))
+        jobs += [(seq, f) for f in sorted(labelled & scans)]
+        missing = sorted(labelled - scans)
+        if missing:
+            shown = ", ".join(str(f) for f in missing[:6]) + (", ..." if len(missing) > 6 else "")
+            skipped.append(f"sequence {seq}: {len(missing)} labelled frames without a scan ({shown})")
     if not jobs:
         raise DftInputError(root.path, "no sequence with scans, labels and a calibration")
-    return jobs
+    return jobs, skipped
 
 
 def _iter_tracking(
-    root: TrackingRoot, progress: Progress
+    root: TrackingRoot, jobs: list[tuple[str, int]], progress: Progress
 ) -> Iterator[tuple[pd.DataFrame, list[NDArray[np.float32]]]]:
-    jobs = _tracking_jobs(root)
     task = progress.add_task("gtdb tracking frames", total=len(jobs))
     current: tuple[str, pd.DataFrame, Calib] | None = None
     for seq, f in jobs:
@@ -176,6 +189,7 @@ def build_gtdb(
 
     ``source="object"``: a KITTI object root (``training/{velodyne,label_2,calib}``);
     ``source="tracking"``: a KITTI tracking root, with the consecutive-frame pairs of each track.
+    Frames without a scan or labels are skipped and listed in the manifest's ``skipped``.
     """
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
@@ -183,10 +197,13 @@ def build_gtdb(
     points: list[NDArray[np.float32]] = []
     with Progress(disable=not progress, transient=True) as bar:
         if source == "object":
-            it = _iter_object(ObjectRoot(root), bar)
+            oroot = ObjectRoot(root)
+            frames, skipped = _object_frames(oroot)
+            it = _iter_object(oroot, frames, bar)
         else:
             troot = TrackingRoot(root)
-            it = _iter_tracking(troot, bar)
+            jobs, skipped = _tracking_jobs(troot)
+            it = _iter_tracking(troot, jobs, bar)
         for rows, pts in it:
             tables.append(rows)
             points += pts
@@ -201,5 +218,5 @@ def build_gtdb(
     if source == "tracking":
         poses = {seq: troot.lidar_poses(seq) for seq in np.unique(objects["seq"].to_numpy(dtype=str))}
         pairs = track_pairs(objects, poses)
-    write_gtdb(out, objects, all_points, pairs, source, root)
+    write_gtdb(out, objects, all_points, pairs, source, root, skipped)
     return GTDatabase.open(out)

@@ -13,13 +13,15 @@ Layout of a database folder ``OUT``:
   :data:`PAIR_COLUMNS`): the two object rows and the track's rigid motion between them expressed in
   the t-1 box frame (``dx dy dz`` m, ``dyaw`` rad; ego motion removed where oxts are known,
   ``ego_known``).
-- ``manifest.json``: format version, source, root and counts.
+- ``manifest.json``: format version, source, root, counts and the inputs skipped (frames without a
+  scan or labels).
 
 No pickle anywhere: Parquet, npy (``allow_pickle=False``) and JSON.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,10 +96,12 @@ def write_gtdb(
     pairs: pd.DataFrame | None,
     source: str,
     root: str | Path,
+    skipped: list[str] | None = None,
 ) -> None:
     """Write a database folder: ``objects`` (columns of :data:`OBJECT_COLUMNS`, ``offset`` consistent
     with ``num_points``), ``points`` (P, 4) float32 box-local, ``pairs`` (columns of
-    :data:`PAIR_COLUMNS`) or None. Every file is written atomically; the manifest goes last."""
+    :data:`PAIR_COLUMNS`) or None; ``skipped``: notes on input left out. Every file is written atomically;
+    the manifest goes last."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pts = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 4)
@@ -122,6 +126,7 @@ def write_gtdb(
             "objects": len(objects),
             "points": int(pts.shape[0]),
             "pairs": 0 if pairs is None else len(pairs),
+            "skipped": list(skipped or []),
         },
     )
 
@@ -142,7 +147,8 @@ class GTDatabase:
     """A GT database opened lazily: the object table in memory, the points memory-mapped.
 
     objects: one row per object (:data:`OBJECT_COLUMNS`); pairs: consecutive-frame pairs of tracks
-    (:data:`PAIR_COLUMNS`) or None for an object-dataset database; all_points: (P, 4) float32 memmap.
+    (:data:`PAIR_COLUMNS`) or None for an object-dataset database; all_points: (P, 4) float32 memmap;
+    skipped: the manifest's notes on input frames left out.
     """
 
     path: Path
@@ -150,6 +156,7 @@ class GTDatabase:
     all_points: NDArray[np.float32]
     pairs: pd.DataFrame | None
     source: str
+    skipped: tuple[str, ...] = ()
 
     @staticmethod
     def open(path: str | Path) -> GTDatabase:
@@ -172,7 +179,16 @@ class GTDatabase:
             raise DftInputError(path / OBJECTS_FILE, "object offsets run past the end of the points file")
         pairs = _read_parquet(path / PAIRS_FILE, PAIR_COLUMNS) if (path / PAIRS_FILE).is_file() else None
         source = str(objects["source"].iloc[0]) if len(objects) else "object"
-        return GTDatabase(path=path, objects=objects, all_points=pts, pairs=pairs, source=source)
+        skipped: tuple[str, ...] = ()
+        if (path / MANIFEST_FILE).is_file():
+            try:
+                manifest = json.loads((path / MANIFEST_FILE).read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise DftInputError(path / MANIFEST_FILE, f"unreadable manifest: {e}") from e
+            skipped = tuple(str(x) for x in manifest.get("skipped", []))
+        return GTDatabase(
+            path=path, objects=objects, all_points=pts, pairs=pairs, source=source, skipped=skipped
+        )
 
     def __len__(self) -> int:
         return len(self.objects)
