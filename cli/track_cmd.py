@@ -29,7 +29,7 @@ def track(
     out: Annotated[Path, typer.Argument(help="Output: OUT/<tracker>/data/SSSS.txt (TrackEval layout).")],
     tracker: Annotated[str, typer.Option(help=f"Tracker: {', '.join(TRACKERS)}.")] = "ab3dmot",
     flow: Annotated[
-        str | None, typer.Option(help=f"Flow source of the flow trackers: {', '.join(FLOW_SOURCES)}.")
+        str | None, typer.Option(help=f"Flow of the flow trackers: {', '.join(FLOW_SOURCES)} (oracle).")
     ] = None,
     split: Annotated[str | None, typer.Option(help="Named split (paper, ab3dmot, all).")] = None,
     seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '16,17' (overrides --split).")] = None,

@@ -45,7 +45,7 @@ PAPER_HARD_CAR_HOTA = {"ab3dmot": 43.34, "detflowtrack": 64.64}
 
 
 def _default_synth() -> SynthConfig:
-    return SynthConfig(n_seqs=2, n_frames=40, first_seq=16, azimuth_step_deg=0.35)
+    return SynthConfig(n_seqs=2, n_frames=30, first_seq=16, azimuth_step_deg=0.35)
 
 
 @dataclass(frozen=True)
@@ -152,6 +152,13 @@ def run_bench(
     hard_root = out / "data" / "hard"
     make_hardset(val_root, hard_root, val_seqs, cfg.hardset, seed, progress=False)
     roots = {"val": TrackingRoot(val_root), "hard": TrackingRoot(hard_root)}
+    no_scans = [s for s in val_seqs if not roots["val"].has_scans(s)]
+    if no_scans:
+        notes.append(
+            f"no scans for {', '.join(no_scans)}: there the flow-based trackers move boxes by the ego motion "
+            "only (or not at all without oxts), and detflowtrack+model is left out"
+        )
+        log(notes[-1])
 
     det_dirs: dict[str, Path] = {}
     for name, tr in roots.items():
@@ -164,7 +171,7 @@ def run_bench(
 
     keys = list(BASELINE_KEYS)
     model = None
-    if cfg.with_model:
+    if cfg.with_model and not no_scans:
         model, why = model_status()
         if model is None:
             notes.append(f"{MODEL_KEY} skipped: {why}")

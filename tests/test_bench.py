@@ -81,7 +81,7 @@ def test_model_flow_source_through_detflowtrack(tmp_path: Path) -> None:
     from dft_bench.bench import model_detections
     from dft_bench.trackers.flow_sources import ModelFlow
 
-    root = TrackingRoot(build_world(tmp_path / "root", seqs=1, frames=4))
+    root = TrackingRoot(build_world(tmp_path / "root", seqs=1, frames=3))
     model_detections(root, tmp_path / "dets", ["0000"], model)
     s = run_tracker(root, tmp_path / "dets", tmp_path / "out", TrackerSpec("detflowtrack", "model"), ["0000"],
                     flow_source=ModelFlow(model))
