@@ -134,7 +134,8 @@ def info(
                 tables.append(_class_table(report))
             kind = "tracking"
         layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
-        console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False)
+        console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False,
+                      soft_wrap=True)
         for table in tables:
             console.print(table)
         for p in report.problems:
