@@ -20,6 +20,7 @@ import importlib.util
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -102,8 +103,15 @@ def _synth_root(out: Path, cfg: SynthConfig, seed: int) -> Path:
     return synthesize(out, cfg, seed)
 
 
-def model_detections(root: TrackingRoot, out: Path, sequences: list[str], model: Any) -> None:
-    """The joint model's detections of every scan, written as KITTI result files ``OUT/SSSS.txt``."""
+def model_detections(
+    root: TrackingRoot,
+    out: Path,
+    sequences: list[str],
+    model: Any,
+    advance: Callable[[], None] = lambda: None,
+) -> None:
+    """The joint model's detections of every scan, written as KITTI result files ``OUT/SSSS.txt``;
+    ``advance`` is called once per frame."""
     for seq in sequences:
         calib = root.calib(seq)
         scans = set(root.scan_frames(seq))
@@ -112,6 +120,7 @@ def model_detections(root: TrackingRoot, out: Path, sequences: list[str], model:
             if frame not in scans:
                 continue
             boxes, scores, classes = model.detect(root.read_scan(seq, frame))
+            advance()
             if len(boxes):
                 parts.append(lidar_boxes_to_labels(boxes, calib, list(classes), frames=frame, scores=scores))
         rows = (
@@ -180,6 +189,7 @@ def run_bench(
             keys.append(MODEL_KEY)
 
     timings: dict[str, dict[str, dict[str, float]]] = {}
+    total_frames = {name: sum(tr.num_frames(s) for s in val_seqs) for name, tr in roots.items()}
     for name, tr in roots.items():
         trk_dir = out / "trackers" / name
         timings[name] = {}
@@ -190,12 +200,16 @@ def run_bench(
             if key == MODEL_KEY:
                 dets_dir = out / "dets" / f"{name}_model"
                 log(f"model detections ({name})")
-                model_detections(tr, dets_dir, val_seqs, model)
+                if progress is not None:
+                    det_task = progress.add_task(f"{name}: model detections", total=total_frames[name])
+                    model_detections(tr, dets_dir, val_seqs, model, partial(progress.advance, det_task))
+                    progress.remove_task(det_task)
+                else:
+                    model_detections(tr, dets_dir, val_seqs, model)
                 source = ModelFlow(model)
             task = None
             if progress is not None:
-                total = sum(tr.num_frames(s) for s in val_seqs)
-                task = progress.add_task(f"{name}: {key}", total=total)
+                task = progress.add_task(f"{name}: {key}", total=total_frames[name])
             summary: RunSummary = run_tracker(
                 tr, dets_dir, trk_dir, spec, val_seqs, source, (progress, task) if task is not None else None
             )
