@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trackeval
 from dft_cli.main import app
 from shapely.geometry import Polygon
 from typer.testing import CliRunner
@@ -295,3 +296,13 @@ def test_cli_writes_json_csv_plots_report(tmp_path: Path) -> None:
     run = CliRunner().invoke(app, ["eval", str(root), str(trackers), "--no-progress"])
     assert run.exit_code == 2
     assert f"{bad}:5" in run.output.replace("\n", "")
+
+
+def test_trackeval_timing_flag_prints_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """TrackEval's timing decorator prints once any Evaluator switched it on; we bypass it."""
+    monkeypatch.setattr(trackeval._timing, "DO_TIMING", True)
+    root, trackers = make_case(tmp_path, _track(0, "Car", 15.0, 2.0), _track(0, "Car", 15.0, 2.0), 2)
+    cfg = EvalConfig(sim="3d", metrics=("hota", "clear", "identity", "samota"))
+    evaluate(root, trackers, config=cfg)
+    assert capsys.readouterr().out == ""

@@ -97,6 +97,7 @@ def samota_scores(
 ) -> dict[str, dict[str, float]]:
     """``{"COMBINED_SEQ": {"sAMOTA", "AMOTA", "AMOTP"}}`` (fractions) of one class over the sequences,
     which must carry 3D IoU similarity; ``on_point`` is called after each recall point is scored."""
+    cfg = replace(cfg, sim="3d")  # the 3D distractor threshold, whatever the run's --sim
     clear = trackeval.metrics.CLEAR({"THRESHOLD": cfg.samota_iou, "PRINT_CONFIG": False})
     averaged, frames = {}, {}
     for s, sc in sequences.items():
