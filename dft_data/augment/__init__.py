@@ -23,7 +23,7 @@ from dft_data.augment.global_steps import (
 )
 from dft_data.augment.gt_sampling import GTSampler, accept_greedy, ground_heights
 from dft_data.augment.io import AugmentedDataset, load_augmented, sample_path, write_augmented
-from dft_data.augment.occlusion import occlusion_keep
+from dft_data.augment.occlusion import occlusion_keep, occlusion_masks, range_cells
 from dft_data.augment.sample import AugmentedPair
 
 __all__ = [
@@ -46,9 +46,11 @@ __all__ = [
     "ground_heights",
     "load_augmented",
     "occlusion_keep",
+    "occlusion_masks",
     "random_flip",
     "random_rotation",
     "random_scaling",
+    "range_cells",
     "rotate_z",
     "sample_path",
     "scale",

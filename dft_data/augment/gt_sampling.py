@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.augment.config import GTSampling
-from dft_data.augment.occlusion import occlusion_keep, range_cells
+from dft_data.augment.occlusion import occlusion_masks, range_cells
 from dft_data.augment.sample import AugmentedPair
 from dft_data.geometry import (
     SE3,
@@ -309,16 +309,9 @@ class GTSampler:
         cfg = self.config
         local1, own1 = self._gather(cand.entry1[kept])
         p1 = _transform_local(local1, own1, box_poses(b1))
-        out = box_index(pair.points1, b1) < 0
-        _, vis = occlusion_keep(
-            pair.points1[out, :3],
-            p1,
-            own1,
-            cfg.range_az_deg,
-            cfg.range_el_deg,
-            cfg.occlusion_tolerance_m,
-            scene_cells=(cells1[0][out], cells1[1][out]),
-        )
+        outside = box_index(pair.points1, b1) < 0
+        args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
+        _, vis = occlusion_masks(cells1, outside, p1, own1, *args)
         return np.bincount(own1[vis], minlength=len(kept))
 
     def _gather(self, entries: NDArray[np.int64]) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
@@ -355,12 +348,8 @@ class GTSampler:
         vis2 = np.ones(len(p2), dtype=bool)
         if cells is not None:
             args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
-            c1 = (cells[0][0][keep1], cells[0][1][keep1])
-            c2 = (cells[1][0][keep2], cells[1][1][keep2])
-            s1, vis1 = occlusion_keep(pair.points1[keep1, :3], p1, own1, *args, scene_cells=c1)
-            s2, vis2 = occlusion_keep(pair.points2[keep2, :3], p2, own2, *args, scene_cells=c2)
-            keep1[keep1] = s1
-            keep2[keep2] = s2
+            keep1, vis1 = occlusion_masks(cells[0], keep1, p1, own1, *args)
+            keep2, vis2 = occlusion_masks(cells[1], keep2, p2, own2, *args)
 
         new1 = np.column_stack([p1[vis1], local1[vis1, 3]]).astype(np.float32)
         new2 = np.column_stack([p2[vis2], local2[vis2, 3]]).astype(np.float32)

@@ -35,43 +35,68 @@ def range_cells(
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Range-image cell keys (N,) and ranges (N,) of points (N, >=3) seen from the origin."""
     n_el = int(np.ceil(180.0 / el_deg)) + 1
-    p = np.ascontiguousarray(np.asarray(xyz)[:, :3])
-    return _cells_kernel(p, float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg)), n_el)
+    return _cells_kernel(np.asarray(xyz), float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg)), n_el)
 
 
 def _n_cells(az_deg: float, el_deg: float) -> int:
     return (int(np.ceil(360.0 / az_deg)) + 1) * (int(np.ceil(180.0 / el_deg)) + 1)
 
 
-def occlusion_keep(
-    scene_xyz: NDArray[np.floating],
+@numba.njit(cache=True)
+def _scene_min_kernel(
+    keys: NDArray[np.int64],
+    ranges: NDArray[np.float64],
+    active: NDArray[np.bool_],
+    lut: NDArray[np.int32],
+    out: NDArray[np.float64],
+) -> None:
+    for i in range(keys.shape[0]):
+        if active[i]:
+            u = lut[keys[i]]
+            if u >= 0 and ranges[i] < out[u]:
+                out[u] = ranges[i]
+
+
+@numba.njit(cache=True)
+def _scene_keep_kernel(
+    keys: NDArray[np.int64],
+    ranges: NDArray[np.float64],
+    active: NDArray[np.bool_],
+    lut: NDArray[np.int32],
+    visible_min: NDArray[np.float64],
+    tolerance: float,
+) -> NDArray[np.bool_]:
+    keep = np.zeros(keys.shape[0], dtype=np.bool_)
+    for i in range(keys.shape[0]):
+        if active[i]:
+            u = lut[keys[i]]
+            keep[i] = u < 0 or ranges[i] <= visible_min[u] + tolerance
+    return keep
+
+
+def occlusion_masks(
+    scene_cells: tuple[NDArray[np.int64], NDArray[np.float64]],
+    scene_active: NDArray[np.bool_],
     pasted_xyz: NDArray[np.floating],
     pasted_owner: NDArray[np.integer],
     az_deg: float = 0.2,
     el_deg: float = 0.45,
     tolerance: float = 0.2,
-    scene_cells: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, 3) and pasted points
-    (P, 3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame.
-    ``scene_cells``: :func:`range_cells` of the scene points when already known."""
-    n, m = len(scene_xyz), len(pasted_xyz)
-    keep_scene = np.ones(n, dtype=bool)
-    if m == 0:
-        return keep_scene, np.ones(0, dtype=bool)
+    """:func:`occlusion_keep` for the scene points flagged ``scene_active`` (N,) among points whose
+    :func:`range_cells` are ``scene_cells``; inactive points play no part and come back False."""
+    ks, rs = scene_cells
+    active = np.asarray(scene_active, dtype=bool)
+    if len(pasted_xyz) == 0:
+        return active.copy(), np.ones(0, dtype=bool)
     owner = np.asarray(pasted_owner, dtype=np.int64)
     kp, rp = range_cells(pasted_xyz, az_deg, el_deg)
-    ks, rs = scene_cells if scene_cells is not None else range_cells(scene_xyz, az_deg, el_deg)
     cells, cell_of_p = np.unique(kp, return_inverse=True)
     u = len(cells)
-
-    # Nearest scene point per pasted cell (a lookup table from cell key to pasted cell).
     lut = np.full(_n_cells(az_deg, el_deg), -1, dtype=np.int32)
     lut[cells] = np.arange(u, dtype=np.int32)
-    pos = lut[ks]
-    hit = pos >= 0
     scene_min = np.full(u, np.inf)
-    np.minimum.at(scene_min, pos[hit], rs[hit])
+    _scene_min_kernel(ks, rs, active, lut, scene_min)
 
     # Nearest point per (cell, owner), then per cell the best and second-best owner.
     owners, owner_idx = np.unique(owner, return_inverse=True)
@@ -98,5 +123,20 @@ def occlusion_keep(
     # Only visible pasted points hide the scene.
     visible_min = np.full(u, np.inf)
     np.minimum.at(visible_min, cell_of_p[keep_pasted], rp[keep_pasted])
-    keep_scene[hit] = rs[hit] <= visible_min[pos[hit]] + tolerance
-    return keep_scene, keep_pasted
+    return _scene_keep_kernel(ks, rs, active, lut, visible_min, float(tolerance)), keep_pasted
+
+
+def occlusion_keep(
+    scene_xyz: NDArray[np.floating],
+    pasted_xyz: NDArray[np.floating],
+    pasted_owner: NDArray[np.integer],
+    az_deg: float = 0.2,
+    el_deg: float = 0.45,
+    tolerance: float = 0.2,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, >=3) and pasted
+    points (P, >=3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame."""
+    cells = range_cells(scene_xyz, az_deg, el_deg)
+    return occlusion_masks(
+        cells, np.ones(len(scene_xyz), dtype=bool), pasted_xyz, pasted_owner, az_deg, el_deg, tolerance
+    )
