@@ -6,11 +6,14 @@ from __future__ import annotations
 import contextlib
 import io
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trackeval
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.eval.data import read_tracking_file, sequence_lengths
@@ -39,8 +42,8 @@ def perturbed(kitti_tracking: Path, tmp_path_factory: pytest.TempPathFactory) ->
 
 def _trackeval_kitti2dbox(gt_folder: Path, trackers: Path, split: str, out: Path) -> dict:
     """TrackEval's official KITTI 2D box evaluation, every output and print switched off."""
-    off = ("USE_PARALLEL", "PRINT_RESULTS", "PRINT_CONFIG", "TIME_PROGRESS", "OUTPUT_SUMMARY", "OUTPUT_DETAILED",
-           "PLOT_CURVES")
+    off = ("USE_PARALLEL", "PRINT_RESULTS", "PRINT_CONFIG", "TIME_PROGRESS", "OUTPUT_SUMMARY",
+           "OUTPUT_DETAILED", "PLOT_CURVES")
     eval_config = {**dict.fromkeys(off, False), "LOG_ON_ERROR": None}
     dataset_config = {"GT_FOLDER": str(gt_folder), "TRACKERS_FOLDER": str(trackers), "SPLIT_TO_EVAL": split,
                       "PRINT_CONFIG": False, "OUTPUT_FOLDER": str(out)}
@@ -130,3 +133,58 @@ def test_batched_similarity_equals_per_frame_iou(kitti_tracking: Path, perturbed
                 np.testing.assert_allclose(got, iou(sc.gt_lidar[g], sc.trk_lidar[k]), rtol=0, atol=1e-9)
                 pairs += got.size
         assert pairs > 10_000
+
+
+def _fmt(box: tuple[float, ...] | np.ndarray) -> str:
+    return " ".join(f"{v:.3f}" for v in box)
+
+
+def _random_scene(rng: np.random.Generator, frames: int) -> tuple[str, str]:
+    """Ground truth and tracker text of one random sequence: overlapping, tiny, occluded, truncated,
+    distractor and DontCare boxes, tracker copies (jittered) and strays."""
+    gt_lines, trk_lines = [], []
+    gt_types = ["Car", "Van", "Pedestrian", "Person", "Cyclist", "Truck"]
+    for f in range(frames):
+        boxes = []
+        for i in range(rng.integers(0, 7)):
+            x1, y1 = rng.uniform(0, 1100), rng.uniform(0, 300)
+            box = (x1, y1, x1 + rng.uniform(5, 150), y1 + rng.uniform(5, 90))
+            boxes.append(box)
+            typ, occ, trunc = rng.choice(gt_types), rng.integers(0, 4), rng.integers(0, 3)
+            gt_lines.append(f"{f} {i} {typ} {trunc} {occ} 0 {_fmt(box)} 1.5 1.6 3.9 0 1 9 0")
+        for _ in range(rng.integers(0, 3)):
+            x1, y1 = rng.uniform(0, 1100), rng.uniform(0, 300)
+            box = (x1, y1, x1 + rng.uniform(20, 200), y1 + rng.uniform(20, 100))
+            gt_lines.append(f"{f} -1 DontCare -1 -1 -10 {_fmt(box)} -1 -1 -1 -1000 -1000 -1000 -10")
+        ids = rng.permutation(20)
+        for j in range(rng.integers(0, 8)):
+            if boxes and rng.random() < 0.7:
+                box = np.array(boxes[rng.integers(len(boxes))]) + rng.normal(0, 8, 4)
+            else:
+                x1, y1 = rng.uniform(0, 1100), rng.uniform(0, 300)
+                box = np.array([x1, y1, x1 + rng.uniform(5, 150), y1 + rng.uniform(5, 90)])
+            typ = rng.choice(["Car", "Pedestrian", "Van", "Cyclist"])
+            trk_lines.append(f"{f} {ids[j]} {typ} 0 0 0 {_fmt(box)} 1.5 1.6 3.9 0 1 9 0 {rng.uniform():.3f}")
+    return "\n".join(gt_lines) + "\n", "\n".join(trk_lines) + "\n"
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1))
+def test_2d_equals_kitti2dbox_on_random_scenes(seed: int) -> None:
+    frames = 4
+    gt_text, trk_text = _random_scene(np.random.default_rng(seed), frames)
+    with tempfile.TemporaryDirectory() as tmp:
+        gt, trackers = Path(tmp) / "gt", Path(tmp) / "trackers"
+        (gt / "label_02").mkdir(parents=True)
+        (gt / "label_02" / "0000.txt").write_text(gt_text)
+        (gt / "evaluate_tracking.seqmap.one").write_text(f"0000 empty 000000 {frames:06d}\n")
+        (trackers / "rnd" / "data").mkdir(parents=True)
+        (trackers / "rnd" / "data" / "0000.txt").write_text(trk_text)
+        ref = _trackeval_kitti2dbox(gt, trackers, "one", Path(tmp) / "out")["rnd"]
+        ours = evaluate(gt, trackers).details["rnd"]
+    for cls in ("car", "pedestrian"):
+        for seq, by_metric in ours[cls].items():
+            for metric, fields in by_metric.items():
+                for field, value in fields.items():
+                    expected = ref[seq][cls][metric][field]
+                    np.testing.assert_array_equal(value, expected, err_msg=f"{cls} {field}")
