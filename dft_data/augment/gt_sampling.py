@@ -170,6 +170,13 @@ def _keep_append(base: NDArray[Any], keep: NDArray[np.bool_], new: NDArray[Any])
     return out
 
 
+def _outside(idx: NDArray[np.int32], sel: NDArray[np.int64], n: int) -> NDArray[np.bool_]:
+    """Points whose box index ``idx`` (N,) (into n boxes, -1 none) is not one of the boxes ``sel``."""
+    alive = np.zeros(n + 1, dtype=bool)  # the last entry answers idx == -1
+    alive[sel] = True
+    return ~alive[idx]
+
+
 def _boxes_at_t(b1: NDArray[np.float64], motion: NDArray[np.float64], ego: SE3) -> NDArray[np.float64]:
     """Boxes (K, 7) at t of boxes ``b1`` (K, 7) at t-1 moved by ``motion`` (K, 4) ``dx dy dz dyaw`` in
     their own box frame, then through the ego motion ``lidar_t_SE3_lidar_tm1``."""
@@ -279,37 +286,47 @@ class GTSampler:
             b1[kept] = bk
             b2[kept] = _boxes_at_t(bk, cand.motion[kept], ego)
             kept = kept[accept_greedy(b1[kept], b2[kept], pair.boxes1, pair.boxes2)]
+        if len(kept) == 0:
+            return pair
+        # Pasted boxes do not overlap, so a point lies in at most one: the box index of every scene point
+        # once, and the points outside any subset of the boxes from it.
+        idx1 = box_index(pair.points1, b1[kept])
+        idx2 = box_index(pair.points2, b2[kept])
+        sel = np.arange(len(kept))
         cells = None
-        if len(kept) and cfg.occlusion:
+        if cfg.occlusion:
             cells = (
                 range_cells(pair.points1, cfg.range_az_deg, cfg.range_el_deg),
                 range_cells(pair.points2, cfg.range_az_deg, cfg.range_el_deg),
             )
             # Objects left with fewer than min_points visible points at t-1 are not pasted. Dropping one
             # gives back the scene points its box removed, which may hide another: repeat until stable.
-            while len(kept):
-                enough = self._visible_counts(pair, cand, b1[kept], kept, cells[0]) >= max(cfg.min_points, 1)
+            while len(sel):
+                outside = _outside(idx1, sel, len(kept))
+                visible = self._visible_counts(cand, b1[kept[sel]], kept[sel], outside, cells[0])
+                enough = visible >= max(cfg.min_points, 1)
                 if enough.all():
                     break
-                kept = kept[enough]
-        if len(kept) == 0:
-            return pair
-        return self._paste(pair, cand, b1[kept], b2[kept], kept, cells)
+                sel = sel[enough]
+            if len(sel) == 0:
+                return pair
+        keep1, keep2 = _outside(idx1, sel, len(kept)), _outside(idx2, sel, len(kept))
+        kept = kept[sel]
+        return self._paste(pair, cand, b1[kept], b2[kept], kept, keep1, keep2, cells)
 
     def _visible_counts(
         self,
-        pair: AugmentedPair,
         cand: _Candidates,
         b1: NDArray[np.float64],
         kept: NDArray[np.int64],
+        outside: NDArray[np.bool_],
         cells1: tuple[NDArray[np.int64], NDArray[np.float64]],
     ) -> NDArray[np.int64]:
-        """Points (A,) of each candidate visible at t-1 through the range image; ``cells1`` are the
-        :func:`range_cells` of frame t-1's points."""
+        """Points (A,) of each candidate visible at t-1 through the range image; ``outside`` flags frame
+        t-1's points outside the candidates' boxes, ``cells1`` are their :func:`range_cells`."""
         cfg = self.config
         local1, own1 = self._gather(cand.entry1[kept])
         p1 = _transform_local(local1, own1, box_poses(b1))
-        outside = box_index(pair.points1, b1) < 0
         args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
         _, vis = occlusion_masks(cells1, outside, p1, own1, *args)
         return np.bincount(own1[vis], minlength=len(kept))
@@ -331,8 +348,12 @@ class GTSampler:
         b1: NDArray[np.float64],
         b2: NDArray[np.float64],
         kept: NDArray[np.int64],
-        cells: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] | None = None,
+        keep1: NDArray[np.bool_],
+        keep2: NDArray[np.bool_],
+        cells: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] | None,
     ) -> AugmentedPair:
+        """Paste candidates ``kept`` with boxes ``b1`` / ``b2`` (A, 7); ``keep1`` / ``keep2`` flag the
+        scene points outside them, ``cells`` the frames' :func:`range_cells` for occlusion (or None)."""
         cfg = self.config
         a = len(kept)
         pose1, pose2 = box_poses(b1), box_poses(b2)
@@ -342,8 +363,6 @@ class GTSampler:
         p1_at_t = _transform_local(local1, own1, pose2)
         p2 = _transform_local(local2, own2, pose2)
 
-        keep1 = box_index(pair.points1, b1) < 0
-        keep2 = box_index(pair.points2, b2) < 0
         vis1 = np.ones(len(p1), dtype=bool)
         vis2 = np.ones(len(p2), dtype=bool)
         if cells is not None:
