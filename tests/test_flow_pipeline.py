@@ -191,6 +191,15 @@ def test_bad_inputs_name_the_file(tmp_path: Path) -> None:
         run_flow(root, tmp_path / "out", ["0000"], FlowConfig(), progress=False)
     assert err.value.path == label and err.value.line == len(lines) + 1
     label.write_text("\n".join(lines) + "\n")
+    scan = root / "training" / "velodyne" / "0000" / "000001.bin"
+    good = scan.read_bytes()
+    scan.write_bytes(good[:-6])
+    for workers in (1, 2):  # the error crosses the process pool intact
+        with pytest.raises(DftInputError, match="multiple of 16") as err:
+            run_flow(root, tmp_path / f"w{workers}", ["0000"], FlowConfig(), workers=workers, progress=False)
+        assert err.value.path == scan
+        assert not (tmp_path / f"w{workers}" / "0000" / "000001.npz").exists()
+    scan.write_bytes(good)
     (tmp_path / "out").mkdir(exist_ok=True)
     (tmp_path / "out" / "manifest.json").write_text("{not json")
     with pytest.raises(DftInputError, match="JSON"):

@@ -28,7 +28,10 @@ def dask_runner(
         with Client(scheduler, set_as_default=False) as client:
             futures = client.map(fn, list(jobs), pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
-            for fut in as_completed(futures, loop=client.loop):
-                yield index[fut.key], fut.result()
+            try:
+                for fut in as_completed(futures, loop=client.loop):
+                    yield index[fut.key], fut.result()
+            finally:  # on an error (or Ctrl-C) drop the tasks still queued
+                client.cancel(futures)
 
     return run

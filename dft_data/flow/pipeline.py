@@ -139,6 +139,19 @@ def label_pair(job: PairJob) -> dict[str, int]:
     return pair_counts(labels)
 
 
+PairResult = tuple[dict[str, int] | None, tuple[str, str, int | None] | None]
+
+
+def label_pair_or_error(job: PairJob) -> PairResult:
+    """:func:`label_pair` for runners in other processes: ``(counts, None)``, or ``(None, (path, message,
+    line))`` for bad input, re-raised as :class:`DftInputError` by :func:`run_flow` (the exception itself
+    does not survive pickling: its constructor takes the path and message apart)."""
+    try:
+        return label_pair(job), None
+    except DftInputError as e:
+        return None, (str(e.path), e.message, e.line)
+
+
 def read_flow_npz(path: str | Path) -> dict[str, Any]:
     """A flow npz as plain arrays (``method`` as str, ``frame_to`` as int); malformed -> DftInputError."""
     path = Path(path)
@@ -250,25 +263,28 @@ def _manifest(root: TrackingRoot, config: FlowConfig, seqs: dict[str, dict], com
     }
 
 
-Runner = Callable[[Sequence[PairJob]], Iterator[tuple[int, dict[str, int]]]]
+Runner = Callable[[Sequence[PairJob]], Iterator[tuple[int, PairResult]]]
 
 
-def run_serial(jobs: Sequence[PairJob]) -> Iterator[tuple[int, dict[str, int]]]:
+def run_serial(jobs: Sequence[PairJob]) -> Iterator[tuple[int, PairResult]]:
     for i, job in enumerate(jobs):
-        yield i, label_pair(job)
+        yield i, label_pair_or_error(job)
 
 
 def process_pool_runner(workers: int) -> Runner:
     """Jobs on a pool of ``workers`` processes. Forkserver start (safe beside the progress thread) with this
     module preloaded, so each worker forks ready instead of importing numpy, pandas and numba again."""
 
-    def run(jobs: Sequence[PairJob]) -> Iterator[tuple[int, dict[str, int]]]:
+    def run(jobs: Sequence[PairJob]) -> Iterator[tuple[int, PairResult]]:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload([__name__])
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(label_pair, job): i for i, job in enumerate(jobs)}
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        try:
+            futures = {pool.submit(label_pair_or_error, job): i for i, job in enumerate(jobs)}
             for fut in as_completed(futures):
                 yield futures[fut], fut.result()
+        finally:  # on an error (or Ctrl-C) do not label the pairs still queued
+            pool.shutdown(wait=True, cancel_futures=True)
 
     return run
 
@@ -316,7 +332,7 @@ def run_flow(
     if scheduler is not None:
         from dft_data.flow.dask_runner import dask_runner
 
-        runner: Runner = dask_runner(scheduler, label_pair)
+        runner: Runner = dask_runner(scheduler, label_pair_or_error)
     elif workers > 1 and len(pending) > 1:
         runner = process_pool_runner(min(workers, len(pending)))
     else:
@@ -324,7 +340,9 @@ def run_flow(
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, disable=not progress, transient=False) as bar:
         task = bar.add_task(f"flow ({len(jobs) - len(pending)} done before)", total=len(pending))
-        for k, result in runner([jobs[i] for i in pending]):
+        for k, (result, error) in runner([jobs[i] for i in pending]):
+            if error is not None:
+                raise DftInputError(*error)
             counts[pending[k]] = result
             bar.advance(task)
 
