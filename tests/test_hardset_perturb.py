@@ -86,6 +86,8 @@ def test_config_rejects_bad_options() -> None:
         HardsetConfig(max_trans=-1.0)
     with pytest.raises(ValueError, match="DontCare"):
         HardsetConfig(classes=("Car", "DontCare"))
+    with pytest.raises(ValueError, match="unknown classes Cars"):
+        HardsetConfig(classes=("Cars", "Van"))
     cfg = HardsetConfig(classes=(" car", "Pedestrian "))
     assert cfg.is_target("Car") and cfg.is_target("Pedestrian") and not cfg.is_target("Van")
     assert not HardsetConfig().is_target("DontCare") and HardsetConfig().is_target("Misc")

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN
+from dft_data.kitti.labels import TRACKING_TYPES
 
 DISTRIBUTIONS = ("uniform", "gaussian")
 
@@ -58,6 +59,11 @@ class HardsetConfig:
                 raise ValueError("classes must name at least one type")
             if any(c.lower() == "dontcare" for c in classes):
                 raise ValueError("DontCare rows have no box and cannot be perturbed")
+            known = {t.lower() for t in TRACKING_TYPES}
+            unknown = [c for c in classes if c.lower() not in known]
+            if unknown:
+                names = ", ".join(t for t in TRACKING_TYPES if t != "DontCare")
+                raise ValueError(f"unknown classes {', '.join(unknown)} (known: {names})")
             object.__setattr__(self, "classes", classes)
 
     @property

@@ -125,8 +125,7 @@ def plan_sequence(
 
 def rewrite_scan(job: ScanJob) -> None:
     """Read one scan, move its objects' points with their boxes and write it atomically."""
-    # An in-memory copy first: the two passes over the scan then avoid the memory map's page faults.
-    moved = move_points(np.array(read_velodyne(job.src)), job.boxes_old, job.boxes_new, job.margin)
+    moved = move_points(read_velodyne(job.src), job.boxes_old, job.boxes_new, job.margin)
     write_velodyne(job.dst, moved.points)
 
 
@@ -234,6 +233,7 @@ def make_hardset(
                 bar.advance(task)
         else:
             ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload([__name__])  # workers fork with numpy / numba already imported
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
                 for fut in as_completed([pool.submit(rewrite_scan, j) for j in todo]):
                     fut.result()
