@@ -104,25 +104,19 @@ class Occupancy:
 
 @dataclass(frozen=True)
 class EgoDrive:
-    """The ego's planar drive: lidar positions (F, 2) and headings (F,) in the world, its route nodes, and
-    once the ground is known, ``world_SE3_lidar`` (F, 4, 4) and the ego vehicle's boxes (F, 7)."""
+    """The ego's planar drive: lidar positions (F, 2) and headings (F,) in the world, its route nodes."""
 
     xy: NDArray[np.float64]
     heading: NDArray[np.float64]
     nodes: list[tuple[int, int]]
-    world_SE3_lidar: NDArray[np.float64] | None = None
-    boxes: NDArray[np.float64] | None = None
 
-    def on_ground(self, ground: Ground, mount_height: float) -> EgoDrive:
-        """The drive with heights: the lidar ``mount_height`` above the ground, rotating about z only."""
-        z = ground.height(self.xy) + mount_height
-        return EgoDrive(
-            self.xy,
-            self.heading,
-            self.nodes,
-            poses_from_path(self.xy, self.heading, z),
-            _boxes(self.xy, self.heading, z - mount_height + EGO_DIMS[2] / 2, EGO_DIMS),
-        )
+    def lidar_poses(self, ground: Ground, mount_height: float) -> NDArray[np.float64]:
+        """``world_SE3_lidar`` (F, 4, 4): the lidar ``mount_height`` above the ground, rotating about z."""
+        return poses_from_path(self.xy, self.heading, ground.height(self.xy) + mount_height)
+
+    def vehicle_boxes(self, ground: Ground) -> NDArray[np.float64]:
+        """The ego vehicle's boxes (F, 7) on the ground (for keeping actors off it)."""
+        return _boxes(self.xy, self.heading, ground.height(self.xy) + EGO_DIMS[2] / 2, EGO_DIMS)
 
 
 def _segments_needed(max_speed: float, config: SynthConfig) -> int:
@@ -158,7 +152,7 @@ def _follow(path: Path, driving: Driving, config: SynthConfig, v0: float, ground
 def ego_drive(rng: np.random.Generator, config: SynthConfig) -> EgoDrive:
     """The ego drives the street grid from near the origin on the right lane, stopping at some junctions;
     one drive in ten the ego stands still (as in some KITTI sequences). Planar: see
-    :meth:`EgoDrive.on_ground`."""
+    :meth:`EgoDrive.lidar_poses`."""
     standing = rng.random() < 0.1
     top = config.ego_max_speed_mps
     cruise = np.zeros(8) if standing else rng.uniform(0.45, 1.0, 8) * top
@@ -290,7 +284,7 @@ def sample_agents(
     """All actors of a sequence, ids by distance to the ego at frame 0 (nearest first). The first two
     moving cars turn at the ego's next junction (yaw rates of 30-50 deg/s)."""
     occupancy = Occupancy(config.n_frames, static_footprints)
-    occupancy.add(ego.boxes)
+    occupancy.add(ego.vehicle_boxes(ground))
     wanted = (
         [("Car", i < 2) for i in range(config.n_moving_cars)]
         + [("Parked", False)] * config.n_parked_cars

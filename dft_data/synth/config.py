@@ -24,7 +24,7 @@ class SynthConfig:
     azimuth_step_deg: float = 0.17
     max_range_m: float = 120.0
     range_noise_m: float = 0.02
-    dropout: float = 0.03
+    dropout: float = 0.05
     mount_height_m: float = 1.73
     frame_rate_hz: float = 10.0
     ego_max_speed_mps: float = 12.0

@@ -4,8 +4,9 @@
 -24.9 deg; one ray per beam every ``azimuth_step_deg`` over 360 deg. The scan is a snapshot at the frame
 time in the sensor frame (no rolling shutter). Range noise is normal (sigma ``range_noise_m``) truncated at
 3 sigma; dropout grows with range and with dark surfaces; reflectance follows the material and the
-incidence angle. Points are ordered beam by beam (top beam first), each beam sweeping clockwise from
-behind the car, as in KITTI's files.
+incidence angle with log-normal speckle (sigma 0.35) and 4 % zero returns, as in KITTI's scans. Points
+are ordered beam by beam (top beam first), each beam sweeping clockwise from behind the car, as in
+KITTI's files.
 """
 
 from __future__ import annotations
@@ -115,7 +116,8 @@ class Scanner:
         n = len(rays)
         noise = np.clip(rng.normal(0.0, cfg.range_noise_m, n), -cfg.noise_clip_m, cfg.noise_clip_m)
         u_drop = rng.random(n)
-        refl_noise = rng.normal(0.0, 0.02, n)
+        speckle = rng.normal(0.0, 1.0, n)
+        black = rng.random(n) < 0.04
 
         base = np.zeros(n)
         static_ids = np.where(~on_agent & in_range, geom, -1)
@@ -135,7 +137,9 @@ class Scanner:
             sel = on_agent & in_range
             base[sel] = agent_refl[geom[sel]]
         cos_inc = np.abs((normals * dirs_w).sum(axis=1))
-        refl = np.clip(base * (0.55 + 0.45 * cos_inc) + refl_noise, 0.0, 0.99)
+        refl = np.where(
+            black, 0.0, np.clip(base * (0.55 + 0.45 * cos_inc) * np.exp(0.35 * speckle), 0.0, 0.99)
+        )
         p_drop = cfg.dropout + 0.3 * (np.where(in_range, rng_t, 0.0) / cfg.max_range_m) ** 2 * (1.0 - refl)
         keep = in_range & (u_drop >= p_drop)
 

@@ -26,15 +26,15 @@ JUNCTION_CLEAR = 10.0  # no poles, trees or parked cars this close (along the ro
 
 # Base reflectance of the materials (KITTI-like, 0..1).
 REFLECTANCE = {
-    "asphalt": 0.18,
-    "marking": 0.62,
-    "sidewalk": 0.30,
-    "terrain": 0.38,
-    "building": 0.36,
-    "wall": 0.28,
-    "pole": 0.50,
-    "trunk": 0.30,
-    "crown": 0.52,
+    "asphalt": 0.26,
+    "marking": 0.65,
+    "sidewalk": 0.32,
+    "terrain": 0.40,
+    "building": 0.34,
+    "wall": 0.30,
+    "pole": 0.45,
+    "trunk": 0.32,
+    "crown": 0.50,
 }
 
 

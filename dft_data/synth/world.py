@@ -49,11 +49,10 @@ def build_world(config: SynthConfig, seed: int, seq: int) -> SequenceWorld:
     lo = ego.xy.min(axis=0) - REGION_MARGIN_M
     hi = ego.xy.max(axis=0) + REGION_MARGIN_M
     ground = random_ground(rng, lo - 20.0, hi + 20.0)
-    ego = ego.on_ground(ground, config.mount_height_m)
     props = street_props(rng, ground, lo, hi, config.block_m)
     footprints = np.array([p.footprint for p in props]) if props else np.zeros((0, 7))
     agents = sample_agents(rng, config, ground, ego, footprints)
     static = static_meshes(props)
     static["ground"] = ground_mesh(ground, lo, hi)
-    assert ego.world_SE3_lidar is not None
-    return SequenceWorld(f"{seq:04d}", template_calib(), ego.world_SE3_lidar, static, agents, config.block_m)
+    poses = ego.lidar_poses(ground, config.mount_height_m)
+    return SequenceWorld(f"{seq:04d}", template_calib(), poses, static, agents, config.block_m)
