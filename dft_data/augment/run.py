@@ -151,6 +151,11 @@ def run_augment(
     if not available and n_pairs:
         raise DftInputError(troot.path, "no frame pair with both scans in a labelled sequence")
     chosen = choose_pairs(available, n_pairs, seed)
+    if flow_dir is not None:
+        for seq, f in sorted(set(chosen)):
+            path = Path(flow_dir) / seq / f"{f:06d}.npz"
+            if not path.is_file():
+                raise DftInputError(path, f"no flow labels for sequence {seq} frame {f}")
     out = Path(out)
     options = {
         "seed": int(seed),
