@@ -160,6 +160,9 @@ def test_cli(world: tuple[Path, Path], kitti_object: Path, tmp_path: Path) -> No
         env=env,
     )
     assert r.exit_code == 2 and "cfg.json" in r.output and "probability" in r.output
+    args = ["augment", str(root), str(db), str(tmp_path / "bad"), "--flow-dir", str(tmp_path)]
+    r = runner.invoke(app, args, env=env)
+    assert r.exit_code == 2 and "no flow labels" in r.output and not (tmp_path / "bad").exists()
     r = runner.invoke(
         app, ["gtdb", str(kitti_object), str(tmp_path / "db2"), "--source", "nuscenes"], env=env
     )
