@@ -459,3 +459,23 @@ def test_range_cells_match_numpy(seed: int) -> None:
     el = np.floor((np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])) + np.pi / 2) / np.deg2rad(0.45))
     np.testing.assert_array_equal(keys, az * (int(np.ceil(180 / 0.45)) + 1) + el.astype(np.int64))
     np.testing.assert_allclose(r, np.linalg.norm(xyz, axis=1), rtol=1e-12)
+
+
+def test_nothing_to_paste_and_empty_scene(db: GTDatabase) -> None:
+    p = make_pair()
+    same = GTSampler(GTSampling(groups=(("Tram", 5),)), db)(p, np.random.default_rng(0))
+    assert same is p
+    bare = p.with_(
+        boxes1=np.zeros((0, 7)),
+        boxes2=np.zeros((0, 7)),
+        track_ids1=[],
+        track_ids2=[],
+        classes1=[],
+        classes2=[],
+        lidar_t_SE3_lidar_tm1=None,
+    )
+    out = PairAugmentor(AugmentConfig(), db).augment(bare, np.random.default_rng(1))
+    assert out.pasted1 is not None and out.pasted1.all() and len(out.boxes1) > 0
+    assert out.track_ids1.min() == 0
+    np.testing.assert_allclose(out.boxes2[:, 5], out.boxes1[:, 5])
+    assert_pair_invariants(out)
