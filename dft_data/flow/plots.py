@@ -9,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -106,7 +105,3 @@ def plot_error_vs_yaw(result: CheckResult, path: str | Path, config: CheckConfig
         ax.legend()
     _save(fig, Path(path))
 
-
-def metrics_table(result: CheckResult) -> pd.DataFrame:
-    """The metrics with truth, else the per-bin object residual summary (what the CLI prints)."""
-    return result.metrics if result.has_truth else summarise_objects(result.objects)
