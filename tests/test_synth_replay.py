@@ -101,3 +101,20 @@ def test_replay_sources_name_missing_files(tmp_path: Path) -> None:
     (tmp_path / "label_02" / "0003.txt").write_text("")
     with pytest.raises(DftInputError, match="calib"):
         replay_sources(tmp_path / "label_02")
+
+
+def test_replay_reports_malformed_inputs_with_file_and_line(tmp_path: Path, kitti_tracking: Path) -> None:
+    labels = tmp_path / "label_02"
+    labels.mkdir()
+    (tmp_path / "calib").mkdir()
+    (tmp_path / "calib" / "0000.txt").write_text((kitti_tracking / "calib" / "0000.txt").read_text())
+    good = (kitti_tracking / "label_02" / "0000.txt").read_text().splitlines()[:3]
+    (labels / "0000.txt").write_text("\n".join([*good, "0 7 Car 0 0 oops"]) + "\n")
+    with pytest.raises(DftInputError, match=r"0000.txt:4"):
+        replay_labels(tmp_path / "out", labels, CONFIG, 0)
+    (labels / "0000.txt").write_text("\n".join(good) + "\n")
+    (tmp_path / "oxts").mkdir()
+    (tmp_path / "oxts" / "0000.txt").write_text("")
+    with pytest.raises(DftInputError, match="fewer oxts rows"):
+        replay_labels(tmp_path / "out", labels, CONFIG, 0)
+    assert not (tmp_path / "out" / "training" / "label_02").exists()

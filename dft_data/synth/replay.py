@@ -196,8 +196,13 @@ def replay_labels(
     out = Path(out)
     jobs = []
     for name, label, calib, oxts in replay_sources(label_dir, max_seqs):
-        n = int(read_tracking_labels(label)["frame"].max()) + 1
+        # read every input here, so that bad files are reported before any worker starts
+        labels = read_tracking_labels(label)
+        n = int(labels["frame"].max()) + 1 if len(labels) else 1
         n = min(n, max_frames) if max_frames is not None else n
+        read_calib(calib)
+        if oxts is not None and len(read_oxts(oxts)) < n:
+            raise DftInputError(oxts, f"has fewer oxts rows than the {n} frames of {label}")
         replay = {
             "label_path": str(label),
             "calib_path": str(calib),
