@@ -16,9 +16,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dft_bench.eval import EvalConfig, evaluate
+from dft_bench.eval.config import CLASS_RULES
 from dft_bench.eval.data import read_tracking_file, sequence_lengths
 from dft_bench.eval.kitti3d import scored_sequence
 from dft_bench.eval.perturb import perturbed_result
+from dft_bench.eval.preprocess import frame_similarities, preprocess_sequence
 from dft_data.geometry import bev_iou, iou_3d
 from dft_data.kitti.root import TrackingRoot
 
@@ -188,3 +190,24 @@ def test_2d_equals_kitti2dbox_on_random_scenes(seed: int) -> None:
                 for field, value in fields.items():
                     expected = ref[seq][cls][metric][field]
                     np.testing.assert_array_equal(value, expected, err_msg=f"{cls} {field}")
+
+
+def test_threshold_cache_gives_the_same_data(kitti_tracking: Path, perturbed: Path) -> None:
+    """sAMOTA's per-frame cache across score thresholds changes nothing in the preprocessed data."""
+    root = TrackingRoot(kitti_tracking)
+    n = sequence_lengths(root, ["0016"])["0016"]
+    gt = read_tracking_file(root.label_path("0016"), n)
+    trk = read_tracking_file(perturbed / "pert" / "data" / "0016.txt", n)
+    sc = scored_sequence("0016", n, "3d", gt, trk, root.calib("0016"))
+    rules, cfg = [CLASS_RULES["car"]], EvalConfig(sim="3d")
+    frames, cache = frame_similarities(sc, rules), {}
+    for thr in (0.9, 0.75, 0.6, 0.0):
+        cached = preprocess_sequence(sc, rules, cfg, frames, keep=trk.score >= thr, cache=cache)[0]
+        fresh = preprocess_sequence(sc, rules, cfg, keep=trk.score >= thr)[0]
+        assert cached.keys() == fresh.keys()
+        for k, v in fresh.items():
+            if isinstance(v, list):
+                assert all(np.array_equal(a, b) for a, b in zip(v, cached[k], strict=True))
+            else:
+                assert v == cached[k], k
+    assert len(cache) < 4 * n

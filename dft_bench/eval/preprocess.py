@@ -95,57 +95,74 @@ def preprocess_sequence(
     cfg: EvalConfig,
     frames: FrameSimilarities | None = None,
     keep: NDArray[np.bool_] | None = None,
+    cache: dict[tuple[int, bytes], list[_Frame]] | None = None,
 ) -> list[dict[str, Any]]:
     """TrackEval's preprocessed data dicts of one sequence, one per class rule (see the module docstring).
 
     ``frames``: the :func:`frame_similarities` of these rules, if already computed; ``keep`` (T,): score
-    only these tracker rows (as if the others were not in the file)."""
+    only these tracker rows (as if the others were not in the file); ``cache``: a dict kept across calls
+    that differ only in ``keep`` (sAMOTA's score thresholds): a frame whose kept rows are unchanged is
+    not preprocessed again."""
     gt, n = scored.gt, scored.num_frames
     frames = frames or frame_similarities(scored, rules)
     gt_sel, trk_sel = _selections(scored, rules)
     dc_groups = _frame_groups(gt.frame, gt.type == "dontcare", n)
     occluded = (gt.occlusion > cfg.max_occlusion + _EPS) | (gt.truncation > cfg.max_truncation + _EPS)
     ignored = [~np.isin(gt.type, r.types) | occluded for r in rules]
-    out = [_Frames() for _ in rules]
+    out: list[list[_Frame]] = [[] for _ in rules]
     for t in range(n):
         g_all, k_all, sim_all = frames.gt_groups[t], frames.trk_groups[t], frames.sims[t]
+        key = None
         if keep is not None:
             kept = keep[k_all]
             k_all, sim_all = k_all[kept], sim_all[:, kept]
-        for c, lists in enumerate(out):
-            gm, km = gt_sel[c][g_all], trk_sel[c][k_all]
-            _frame(scored, cfg, g_all[gm], k_all[km], sim_all[gm][:, km], dc_groups[t], ignored[c], lists)
-    return [f.data(scored.seq, n) for f in out]
+            key = (t, kept.tobytes())
+        if cache is not None and key in cache:
+            done = cache[key]
+        else:
+            done = []
+            for c in range(len(rules)):
+                gm, km = gt_sel[c][g_all], trk_sel[c][k_all]
+                sim = sim_all[gm][:, km]
+                done.append(_frame(scored, cfg, g_all[gm], k_all[km], sim, dc_groups[t], ignored[c]))
+            if cache is not None and key is not None:
+                cache[key] = done
+        for c, result in enumerate(done):
+            out[c].append(result)
+    return [_data(frames_c, scored.seq, n) for frames_c in out]
 
 
-class _Frames:
-    """Per-frame lists of one class's preprocessed sequence."""
+@dataclass(frozen=True)
+class _Frame:
+    """One frame of one class after preprocessing: kept ids (original), image boxes, confidences and the
+    similarity (G, T) of the kept rows."""
 
-    def __init__(self) -> None:
-        self.gt_ids: list[NDArray[np.int64]] = []
-        self.trk_ids: list[NDArray[np.int64]] = []
-        self.gt_dets: list[NDArray[np.float64]] = []
-        self.trk_dets: list[NDArray[np.float64]] = []
-        self.confidences: list[NDArray[np.float64]] = []
-        self.sims: list[NDArray[np.float64]] = []
+    gt_ids: NDArray[np.int64]
+    trk_ids: NDArray[np.int64]
+    gt_dets: NDArray[np.float64]
+    trk_dets: NDArray[np.float64]
+    confidences: NDArray[np.float64]
+    sim: NDArray[np.float64]
 
-    def data(self, seq: str, n: int) -> dict[str, Any]:
-        gt_ids, num_gt_ids = _relabel(self.gt_ids)
-        trk_ids, num_trk_ids = _relabel(self.trk_ids)
-        return {
-            "gt_ids": gt_ids,
-            "tracker_ids": trk_ids,
-            "gt_dets": self.gt_dets,
-            "tracker_dets": self.trk_dets,
-            "tracker_confidences": self.confidences,
-            "similarity_scores": self.sims,
-            "num_gt_dets": int(sum(len(i) for i in gt_ids)),
-            "num_tracker_dets": int(sum(len(i) for i in trk_ids)),
-            "num_gt_ids": num_gt_ids,
-            "num_tracker_ids": num_trk_ids,
-            "num_timesteps": n,
-            "seq": seq,
-        }
+
+def _data(frames: list[_Frame], seq: str, n: int) -> dict[str, Any]:
+    """TrackEval's data dict of one class, ids relabelled 0..n-1 in sorted order."""
+    gt_ids, num_gt_ids = _relabel([f.gt_ids for f in frames])
+    trk_ids, num_trk_ids = _relabel([f.trk_ids for f in frames])
+    return {
+        "gt_ids": gt_ids,
+        "tracker_ids": trk_ids,
+        "gt_dets": [f.gt_dets for f in frames],
+        "tracker_dets": [f.trk_dets for f in frames],
+        "tracker_confidences": [f.confidences for f in frames],
+        "similarity_scores": [f.sim for f in frames],
+        "num_gt_dets": int(sum(len(i) for i in gt_ids)),
+        "num_tracker_dets": int(sum(len(i) for i in trk_ids)),
+        "num_gt_ids": num_gt_ids,
+        "num_tracker_ids": num_trk_ids,
+        "num_timesteps": n,
+        "seq": seq,
+    }
 
 
 def _frame(
@@ -156,8 +173,7 @@ def _frame(
     sim: NDArray[np.float64],
     dc: NDArray[np.int64],
     ignored_gt: NDArray[np.bool_],
-    out: _Frames,
-) -> None:
+) -> _Frame:
     """Steps 2-4 for one frame: ground-truth rows g, tracker rows k, their similarity (G, T)."""
     remove = np.zeros(len(k), dtype=bool)
     unmatched = np.ones(len(k), dtype=bool)
@@ -176,9 +192,7 @@ def _frame(
         remove[cand[drop]] = True
     kk = k[~remove]
     gk = ~ignored_gt[g]
-    out.gt_ids.append(scored.gt.track_id[g[gk]])
-    out.trk_ids.append(scored.trk.track_id[kk])
-    out.gt_dets.append(scored.gt_image[g[gk]])
-    out.trk_dets.append(scored.trk_image[kk])
-    out.confidences.append(scored.trk.score[kk])
-    out.sims.append(sim[gk][:, ~remove])
+    return _Frame(
+        scored.gt.track_id[g[gk]], scored.trk.track_id[kk], scored.gt_image[g[gk]], scored.trk_image[kk],
+        scored.trk.score[kk], sim[gk][:, ~remove],
+    )

@@ -113,11 +113,12 @@ def samota_scores(
     thresholds, recalls = recall_thresholds(scores, num_gt, cfg.samota_points)
     eval_clear = type(clear).eval_sequence.__wrapped__
     combined: dict[float, dict[str, Any]] = {}  # tied scores give the same threshold more than once
+    caches: dict[str, dict] = {s: {} for s in averaged}  # frames whose kept rows did not change
     for thr, r in zip(thresholds, recalls, strict=True):
         if thr not in combined:
             res = {}
             for s, (sc, mean) in averaged.items():
-                data = preprocess_sequence(sc, [rule], cfg, frames[s], keep=mean >= thr)[0]
+                data = preprocess_sequence(sc, [rule], cfg, frames[s], keep=mean >= thr, cache=caches[s])[0]
                 res[s] = eval_clear(clear, data)
             combined[thr] = clear.combine_sequences(res)
         comb = combined[thr]
