@@ -14,3 +14,7 @@ class DftInputError(ValueError):
         self.message = message
         where = f"{self.path}:{line}" if line is not None else f"{self.path}"
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self) -> tuple[type, tuple[Path, str, int | None]]:
+        """Rebuild from the constructor's arguments, so the error crosses process pools intact."""
+        return (type(self), (self.path, self.message, self.line))

@@ -70,12 +70,15 @@ class SE3:
 
     def transform_from(self, points: NDArray[np.floating]) -> FloatArray:
         """Map points (N, 3) (or (3,)) from src into dst coordinates."""
-        p = np.asarray(points, dtype=np.float64)
-        return p @ self.rotation.T + self.translation
+        return self.rotate(points) + self.translation
 
     def rotate(self, vectors: NDArray[np.floating]) -> FloatArray:
         """Rotate direction vectors (N, 3) without translating them."""
-        return np.asarray(vectors, dtype=np.float64) @ self.rotation.T
+        v = np.asarray(vectors, dtype=np.float64)
+        r = self.rotation
+        # Column-wise products instead of a BLAS matmul: a (N, 3) x (3, 3) product is memory-bound and
+        # multi-threaded BLAS only adds contention (and is not bit-stable across thread counts).
+        return v[..., 0:1] * r[:, 0] + v[..., 1:2] * r[:, 1] + v[..., 2:3] * r[:, 2]
 
     def inverse(self) -> SE3:
         """src_SE3_dst."""
