@@ -260,6 +260,18 @@ def test_rerun_resumes_and_refuses_other_options(world: dict[str, Path]) -> None
         make_hardset(world["root"], out, SEQS, HardsetConfig(max_trans=0.3), seed=5, progress=False)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_bad_scan_names_its_file(world: dict[str, Path], workers: int) -> None:
+    bad = world["tmp"] / f"bad_scan_root{workers}"
+    shutil.copytree(world["root"], bad)
+    scan = bad / "training" / "velodyne" / "0016" / "000001.bin"
+    scan.write_bytes(scan.read_bytes()[:-3])
+    out = world["tmp"] / f"bad_scan_out{workers}"
+    with pytest.raises(DftInputError, match="000001.bin.*multiple of 16"):
+        make_hardset(bad, out, SEQS, HardsetConfig(), seed=5, workers=workers, progress=False)
+    assert not list(out.rglob("*.tmp"))
+
+
 def test_label_only_root_gives_the_same_labels(world: dict[str, Path], kitti_tracking: Path) -> None:
     tmp = world["tmp"]
     root = build_root(tmp / "labels_only_root", kitti_tracking, scans=False)

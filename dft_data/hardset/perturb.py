@@ -100,13 +100,13 @@ def perturb_frame(
     checked_pairs = ~overlapping
     np.fill_diagonal(checked_pairs, False)
     isolated = ~np.any(checked_pairs & (dist <= reach + 2 * config.reach), axis=1)
+    alone = isolated[idx]
+    pert[idx[alone]] = first[alone]
+    current[idx[alone]] = perturb_boxes(b[idx[alone]], first[alone])
     redraws = 0
     halvings = 0
-    for k, i in enumerate(idx):
-        if isolated[i]:
-            pert[i] = first[k]
-            current[i] = perturb_boxes(b[i], first[k])[0]
-            continue
+    for k in np.flatnonzero(~alone):
+        i = int(idx[k])
         checked = checked_pairs[i]
 
         def fits(p: NDArray[np.float64], i: int = i, checked: NDArray[np.bool_] = checked) -> bool:

@@ -129,6 +129,16 @@ def rewrite_scan(job: ScanJob) -> None:
     write_velodyne(job.dst, moved.points)
 
 
+def rewrite_scan_in_worker(job: ScanJob) -> tuple[str, str, int | None] | None:
+    """:func:`rewrite_scan` in a pool worker: bad input comes back as ``(path, message, line)``, since the
+    exception itself does not survive pickling; None on success."""
+    try:
+        rewrite_scan(job)
+    except DftInputError as e:
+        return str(e.path), e.message, e.line
+    return None
+
+
 def format_perturbations(tables: Iterable[pd.DataFrame]) -> str:
     """``perturbations.csv`` text: header, then one row per target and frame (9 decimals)."""
     lines = [",".join(CSV_COLUMNS)]
@@ -235,8 +245,11 @@ def make_hardset(
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload([__name__])  # workers fork with numpy / numba already imported
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                for fut in as_completed([pool.submit(rewrite_scan, j) for j in todo]):
-                    fut.result()
+                for fut in as_completed([pool.submit(rewrite_scan_in_worker, j) for j in todo]):
+                    error = fut.result()
+                    if error is not None:
+                        pool.shutdown(cancel_futures=True)
+                        raise DftInputError(*error)
                     bar.advance(task)
 
     manifest = {**head, "complete": True, "sequences": {}, "counts": {}}
