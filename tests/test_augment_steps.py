@@ -147,12 +147,13 @@ def pair_db(tmp_path_factory: pytest.TempPathFactory) -> GTDatabase:
 
 def assert_pair_invariants(pair: AugmentedPair, margin: float = 1e-3) -> None:
     """No BEV overlap inside a frame; object points of frame 1 moved by their flow lie in their box at t;
-    that flow is the box transformation."""
+    that flow is the box transformation. Object points are those deeper than ``margin`` inside a box:
+    float32 rounding of the global maps may carry a ground point that touched a box face just inside."""
     for boxes in (pair.boxes1, pair.boxes2):
         inter = bev_intersection(boxes, boxes)
         np.fill_diagonal(inter, 0.0)
         assert (inter <= 1e-9).all()
-    idx = points_in_boxes(pair.points1, pair.boxes1)
+    idx = points_in_boxes(pair.points1, pair.boxes1, -margin)
     row_t = {int(t): j for j, t in enumerate(pair.track_ids2)}
     for m in np.unique(idx[idx >= 0]):
         j = row_t.get(int(pair.track_ids1[m]))
