@@ -72,6 +72,8 @@ class AugmentJob:
     preview: str | None
 
 
+# The root and augmentor of the run in progress, per process (a worker builds them at its first job;
+# run_augment resets it, so a new run never sees a stale root or database).
 _WORKER_CACHE: dict[tuple[str, str], tuple[TrackingRoot, PairAugmentor]] = {}
 
 
