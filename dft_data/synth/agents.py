@@ -70,10 +70,9 @@ def _boxes(
 class Occupancy:
     """BEV boxes already taken: per-frame actor boxes and static footprints."""
 
-    def __init__(self, n_frames: int, static: NDArray[np.float64]) -> None:
+    def __init__(self, static: NDArray[np.float64]) -> None:
         self.dynamic: list[NDArray[np.float64]] = []  # each (F, 7)
         self.static = static[static[:, 3] > 0] if len(static) else np.zeros((0, 7))
-        self.n_frames = n_frames
 
     def conflicts(self, boxes: NDArray[np.float64]) -> bool:
         """Whether boxes (F, 7) of a candidate come within the margin of anything taken."""
@@ -282,8 +281,8 @@ def sample_agents(
     rng: np.random.Generator, config: SynthConfig, ground: Ground, ego: EgoDrive, static_footprints: NDArray
 ) -> list[Agent]:
     """All actors of a sequence, ids by distance to the ego at frame 0 (nearest first). The first two
-    moving cars turn at the ego's next junction (yaw rates of 30-50 deg/s)."""
-    occupancy = Occupancy(config.n_frames, static_footprints)
+    moving cars turn at the ego's next junction (yaw rates of 30-60 deg/s)."""
+    occupancy = Occupancy(static_footprints)
     occupancy.add(ego.vehicle_boxes(ground))
     wanted = (
         [("Car", i < 2) for i in range(config.n_moving_cars)]

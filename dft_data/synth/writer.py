@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from dft_data.atomic import write_json, write_npz
 from dft_data.kitti.calib import write_calib
@@ -34,7 +35,7 @@ from dft_data.synth.world import SequenceWorld, build_world
 
 MANIFEST_VERSION = 1
 PARTIAL_DIR = ".synth_partial"
-Progress = Callable[[int], None]
+ProgressFn = Callable[[int], None]
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,7 @@ def _load_rows(path: Path) -> pd.DataFrame:
         return pd.DataFrame({c: (z[c].astype(object) if c == "type" else z[c]) for c in LABEL_COLUMNS})
 
 
-def write_sequence(job: SequenceJob, progress: Progress | None = None) -> str:
+def write_sequence(job: SequenceJob, progress: ProgressFn | None = None) -> str:
     """Make one sequence (skipping finished frames) and return its name."""
     root = Path(job.root)
     name = f"{job.seq:04d}"
@@ -155,8 +156,6 @@ def run_jobs(
 ) -> Path:
     """Make the sequences (one worker process per sequence when ``workers > 1``), then the seqmap and
     the manifest (``manifest`` gains the per-sequence counts)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     root.mkdir(parents=True, exist_ok=True)
     total = sum(job.n_frames for job in jobs)
     with Progress(
