@@ -53,8 +53,10 @@ _BATCH_PAIRS = 40_000  # box pairs per batched IoU call (320 kB of output)
 
 
 def _frame_gap(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-    """A translation step (m) that puts two frames' boxes beyond each other's bounding circles."""
+    """A translation step (m) that puts two frames' boxes beyond each other's bounding circles (boxes with
+    a non-positive dimension, such as DontCare's dummies, score 0 anyway and are left out)."""
     both = np.concatenate([a, b])
+    both = both[(both[:, 3:6] > 0).all(axis=1)]
     if len(both) == 0:
         return 1.0
     reach = np.abs(both[:, :2]).max() + 0.5 * np.hypot(both[:, 3], both[:, 4]).max()
