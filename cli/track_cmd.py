@@ -16,10 +16,10 @@ from dft_data.errors import DftInputError
 from dft_data.kitti import TrackingRoot, resolve_sequences
 
 
-def _progress() -> Progress:
+def _progress(enabled: bool) -> Progress:
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=console, transient=True,
+        console=console, transient=True, disable=not enabled,
     )
 
 
@@ -57,9 +57,9 @@ def track(
         else:
             sequences = resolve_sequences(split, seqs, available=tr.sequences())
         total = sum(tr.num_frames(s) for s in sequences)
-        with _progress() as bar:
-            task = bar.add_task(spec.key, total=total) if progress else None
-            summary = run_tracker(tr, dets, out, spec, sequences, progress=(bar, task) if progress else None)
+        with _progress(progress) as bar:
+            task = bar.add_task(spec.key, total=total)
+            summary = run_tracker(tr, dets, out, spec, sequences, progress=(bar, task))
     console.print(
         f"{spec.key}: {len(sequences)} sequences, {summary.frames} frames, "
         f"{summary.fps:.0f} frames/s (tracking only) -> {summary.out_dir / 'data'}",
