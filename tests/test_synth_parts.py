@@ -225,6 +225,8 @@ def test_config_rejects_nonsense() -> None:
         SynthConfig(azimuth_step_deg=0.0)
     with pytest.raises(ValueError):
         SynthConfig(dropout=1.0)
+    with pytest.raises(ValueError, match="range_noise_m"):
+        SynthConfig(range_noise_m=0.2)
     assert SynthConfig().sequence_names() == ["0000", "0001"]
     assert SynthConfig(first_seq=16, n_seqs=3).sequence_names() == ["0016", "0017", "0018"]
 

@@ -41,6 +41,10 @@ class SynthConfig:
             raise ValueError("SynthConfig needs n_seqs >= 1 and n_frames >= 1")
         if not 0.01 <= self.azimuth_step_deg <= 10.0:
             raise ValueError(f"azimuth_step_deg must lie in [0.01, 10], got {self.azimuth_step_deg}")
+        if self.range_noise_m > 0.05:
+            raise ValueError(
+                f"range_noise_m must be at most 0.05 (meshes are inset by 3 sigma), got {self.range_noise_m}"
+            )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
         if self.frame_rate_hz <= 0 or self.max_range_m <= 0 or self.block_m < 40:
