@@ -119,7 +119,7 @@ def model_detections(
         for frame in range(root.num_frames(seq)):
             if frame not in scans:
                 continue
-            boxes, scores, classes = model.detect(root.read_scan(seq, frame))
+            boxes, scores, classes = model.detect(np.array(root.read_scan(seq, frame)))
             advance()
             if len(boxes):
                 parts.append(lidar_boxes_to_labels(boxes, calib, list(classes), frames=frame, scores=scores))

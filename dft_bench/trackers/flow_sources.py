@@ -176,7 +176,9 @@ class ModelFlow:
     ) -> NDArray[np.float64]:
         if prev.points is None or cur.points is None:
             raise ValueError("model flow needs the scans of both frames")
-        return np.asarray(self.model.flow(prev.points, cur.points), dtype=np.float64)[point_index]
+        # writable copies: scans are read-only memory maps, which torch will not wrap
+        dense = self.model.flow(np.array(prev.points), np.array(cur.points))
+        return np.asarray(dense, dtype=np.float64)[point_index]
 
 
 def make_flow_source(name: str) -> FlowSource:
