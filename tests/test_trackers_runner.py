@@ -66,6 +66,12 @@ def test_ab3dmot_csv_and_kitti_results_track_alike_and_reruns_are_identical(
     run_tracker(root, base / "dets_ab3dmot", base / "c", spec, ["0000"])
     a = (base / "a" / spec.key / "data" / "0000.txt").read_bytes()
     assert a == (base / "b" / spec.key / "data" / "0000.txt").read_bytes()
+    icp = TrackerSpec("detflowtrack", "icp")
+    run_tracker(root, base / "dets", base / "d", icp, ["0000"])
+    run_tracker(root, base / "dets", base / "e", icp, ["0000"])
+    assert (base / "d" / icp.key / "data" / "0000.txt").read_bytes() == (
+        base / "e" / icp.key / "data" / "0000.txt"
+    ).read_bytes()
     c = read_tracking_labels(base / "c" / spec.key / "data" / "0000.txt")
     ka = read_tracking_labels(base / "a" / spec.key / "data" / "0000.txt")
     assert ka["track_id"].tolist() == c["track_id"].tolist()
