@@ -6,10 +6,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, err_console, input_errors
 
 from dft_bench.eval.config import DEFAULT_METRICS, SIMS, EvalConfig
-from dft_bench.eval.report import print_summary, write_reports, write_summary_json
+from dft_bench.eval.report import print_summary, print_warnings, write_reports, write_summary_json
 from dft_bench.eval.runner import evaluate
 from dft_data.errors import DftInputError
 from dft_data.kitti.root import TrackingRoot
@@ -69,6 +69,7 @@ def eval_command(
             write_summary_json(result, json_file)
         if out is not None:
             write_reports(result, out)
+    print_warnings(result, err_console)
     print_summary(result, console)
 
 

@@ -43,11 +43,15 @@ def summary_table(result: EvalResult) -> Table:
     return table
 
 
-def print_summary(result: EvalResult, console: Console | None = None) -> None:
-    """The summary table and any warnings, on ``console`` (stdout by default)."""
-    console = console or Console()
+def print_warnings(result: EvalResult, console: Console) -> None:
+    """One line per warning (missing tracker files)."""
     for w in result.warnings:
-        console.print(f"[yellow]warning:[/] {w}", highlight=False)
+        console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+
+
+def print_summary(result: EvalResult, console: Console | None = None) -> None:
+    """The summary table on ``console`` (stdout by default)."""
+    console = console or Console()
     table = summary_table(result)
     width = Measurement.get(console, console.options.update(width=10_000), table).maximum
     if width > console.width:  # a console too narrow for the table gets it unwrapped rather than cut

@@ -10,7 +10,6 @@ site-packages, no class-filter crash on unknown types, no pickling, no plotting 
 from __future__ import annotations
 
 import contextlib
-import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,8 +28,6 @@ from dft_data.errors import DftInputError
 from dft_data.kitti.calib import Calib
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import normalise_sequence
-
-log = logging.getLogger(__name__)
 
 #: HOTA's summary fields (means over alpha, percent), then CLEAR's and Identity's.
 HOTA_FIELDS = ("HOTA", "DetA", "AssA", "LocA", "DetRe", "DetPr", "AssRe", "AssPr")
@@ -194,9 +191,7 @@ def _as_3d(scored: ScoredSequence, calib: Calib) -> ScoredSequence:
 def _tracker_rows(path: Path, num_frames: int, warnings: list[str], name: str) -> TrackRows:
     if path.is_file():
         return read_tracking_file(path, num_frames)
-    msg = f"tracker {name}: no {path.name} in {path.parent}; counted as an empty result"
-    log.warning(msg)
-    warnings.append(msg)
+    warnings.append(f"tracker {name}: no {path.name} in {path.parent}; counted as an empty result")
     return empty_rows(path)
 
 
