@@ -41,7 +41,11 @@ class EvalConfig:
     (3D IoU) of the boxes. ``distractor_iou``: the similarity at which a tracker box counts as matched to
     a distractor or ignored ground truth and is removed; KITTI uses 0.5 in 2D, and we use 0.25 in BEV / 3D
     (None picks these), the 3D IoU that AB3DMOT counts as a detection of the object. ``clear_iou``: the
-    CLEAR / Identity match threshold. ``samota_iou``: the 3D IoU threshold of AB3DMOT's sAMOTA family.
+    CLEAR / Identity match threshold. ``samota_iou``, ``samota_points``: the 3D IoU threshold and number of
+    recall points of AB3DMOT's sAMOTA family. ``max_occlusion``, ``max_truncation``, ``min_height`` (px),
+    ``dontcare_ioa``: KITTI's ignore rules (ground truth beyond the limits is ignored; an unmatched tracker
+    box at most ``min_height`` tall, or with more than ``dontcare_ioa`` of its area in a DontCare region,
+    is removed).
     """
 
     sim: str = "2d"
