@@ -128,7 +128,7 @@ def test_truncation_and_occlusion_levels() -> None:
         truncation_level(np.array([0.0, 0.019, 0.02, 0.49, 0.5, 1.0])), [0, 0, 1, 1, 2, 2]
     )
     np.testing.assert_array_equal(
-        occlusion_level(np.array([10, 8, 7, 4, 3, 1, 0]), np.full(7, 10)), [0, 0, 1, 1, 2, 2, 3]
+        occlusion_level(np.array([20, 19, 18, 10, 9, 2, 1, 0]), np.full(8, 20)), [0, 0, 1, 1, 2, 2, 3, 3]
     )
 
 

@@ -5,7 +5,7 @@ Rules: an actor is labelled when it is in front of the camera, inside the image 
 ray. It becomes a DontCare region (2D box only) when it is farther than ``dontcare_range_m`` or its 2D
 box is lower than ``min_box_height_px``. Truncation levels: 0 when under 2 % of the projected box is
 outside the image, 1 under 50 %, else 2. Occlusion from the share of the rays meeting the actor that hit
-it first: 0 for >= 80 %, 1 for >= 40 %, 2 for >= 10 %, else 3.
+it first: 0 for >= 95 % (fully visible), 1 for >= 50 %, 2 for >= 10 %, else 3.
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ def truncation_level(fraction: NDArray[np.floating]) -> NDArray[np.float64]:
 
 def occlusion_level(hits: NDArray[np.integer], expected: NDArray[np.integer]) -> NDArray[np.int64]:
     share = np.asarray(hits, dtype=np.float64) / np.maximum(np.asarray(expected, dtype=np.float64), 1.0)
-    return np.where(share >= 0.8, 0, np.where(share >= 0.4, 1, np.where(share >= 0.1, 2, 3))).astype(np.int64)
+    level = np.where(share >= 0.95, 0, np.where(share >= 0.5, 1, np.where(share >= 0.1, 2, 3)))
+    return level.astype(np.int64)
 
 
 def frame_labels(
