@@ -29,7 +29,7 @@ from dft_data.hardset import HardsetConfig, make_hardset, perturb_boxes, read_pe
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, write_tracking_labels
 from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
-from dft_data.kitti.root import TrackingRoot
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import write_velodyne
 from dft_data.synth import SynthConfig, synthesize
 
@@ -234,6 +234,28 @@ def test_synthetic_lidar_world(tmp_path: Path) -> None:
     manifest = make_hardset(root, tmp_path / "hard", ["0016"], HardsetConfig(), seed=1, progress=False)
     assert manifest["counts"]["targets"] > 0 and manifest["counts"]["scans"] == 3
     removed = check_scans(root, tmp_path / "hard", ["0016"], min_points=1)
+    assert removed == manifest["counts"]["points_removed"] > 0
+
+
+def test_real_kitti_scans(kitti_object: Path, tmp_path: Path) -> None:
+    """The three real object-dataset frames (real HDL-64E scans and labels), each as a one-frame sequence."""
+    obj = ObjectRoot(kitti_object)
+    seqs = []
+    for k, f in enumerate(obj.frames()):
+        seq = f"{k:04d}"
+        labels = obj.labels(f)
+        labels.insert(0, "track_id", np.where(labels["type"] == "DontCare", -1, np.arange(len(labels))))
+        labels.insert(0, "frame", 0)
+        labels["type"] = labels["type"].replace("Person_sitting", "Person")
+        base = tmp_path / "root" / "training"
+        write_tracking_labels(base / "label_02" / f"{seq}.txt", labels)
+        write_calib(base / "calib" / f"{seq}.txt", obj.calib(f))
+        write_velodyne(base / "velodyne" / seq / "000000.bin", np.asarray(obj.read_scan(f)))
+        seqs.append(seq)
+    manifest = make_hardset(tmp_path / "root", tmp_path / "hard", seqs, HardsetConfig(), seed=2,
+                            progress=False)
+    assert manifest["counts"]["points_in"] > 300_000
+    removed = check_scans(tmp_path / "root", tmp_path / "hard", seqs, min_points=20)
     assert removed == manifest["counts"]["points_removed"] > 0
 
 
