@@ -15,8 +15,12 @@ def rot_z(yaw: float | NDArray[np.floating]) -> FloatArray:
     """Rotation about +z. A scalar gives (3, 3); an array of shape (N,) gives (N, 3, 3)."""
     yaw = np.asarray(yaw, dtype=np.float64)
     c, s = np.cos(yaw), np.sin(yaw)
-    o, z = np.ones_like(yaw), np.zeros_like(yaw)
-    m = np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    m = np.zeros((*yaw.shape, 3, 3))
+    m[..., 0, 0] = c
+    m[..., 0, 1] = -s
+    m[..., 1, 0] = s
+    m[..., 1, 1] = c
+    m[..., 2, 2] = 1.0
     return m
 
 
