@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from dft_data.errors import DftInputError
 from dft_data.geometry import project_boxes
 from dft_data.synth import SynthConfig, build_world, synthesize, template_calib
 from dft_data.synth.agents import Agent, poses_from_path
@@ -216,6 +217,13 @@ def test_rerun_resumes_an_interrupted_sequence_and_skips_finished_frames(tmp_pat
     stamp = label.stat().st_mtime_ns
     synthesize(root, config, 5)
     assert label.stat().st_mtime_ns == stamp
+    assert not (root / PARTIAL_DIR).exists()
+    # another seed or other options never mix into it
+    with pytest.raises(DftInputError, match="other options or seed"):
+        synthesize(root, config, 6)
+    with pytest.raises(DftInputError, match="other options or seed"):
+        synthesize(root, SynthConfig(n_seqs=1, n_frames=4, azimuth_step_deg=2.0), 5)
+    assert _digest(root) == _digest(clean)
 
 
 def test_config_rejects_nonsense() -> None:

@@ -9,6 +9,7 @@ rendered again, and a sequence whose label file exists is skipped whole.
 
 from __future__ import annotations
 
+import json
 import shutil
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, wait
@@ -22,6 +23,7 @@ import pandas as pd
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from dft_data.atomic import write_json, write_npz
+from dft_data.errors import DftInputError
 from dft_data.kitti.calib import write_calib
 from dft_data.kitti.labels import LABEL_COLUMNS, read_tracking_labels, write_tracking_labels
 from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
@@ -151,12 +153,29 @@ def sequence_counts(root: Path, name: str) -> dict[str, Any]:
     }
 
 
+def _claim(root: Path, manifest: dict[str, Any]) -> None:
+    """Refuse a folder holding a root (finished or in progress) made with other options or seed, so a
+    rerun never mixes two worlds; then note this run's options in the work folder."""
+    wanted = json.loads(json.dumps(manifest, sort_keys=True))
+    for path in (root / "manifest.json", root / PARTIAL_DIR / "manifest.json"):
+        if path.exists():
+            try:
+                found = json.loads(path.read_text())
+            except json.JSONDecodeError as e:
+                raise DftInputError(path, f"unreadable manifest: {e.msg}", e.lineno) from None
+            if {k: found.get(k) for k in wanted} != wanted:
+                raise DftInputError(
+                    path, "this folder holds a root made with other options or seed; write to a new folder"
+                )
+    write_json(root / PARTIAL_DIR / "manifest.json", wanted)
+
+
 def run_jobs(
     root: Path, jobs: list[SequenceJob], workers: int, show_progress: bool, manifest: dict[str, Any]
 ) -> Path:
     """Make the sequences (one worker process per sequence when ``workers > 1``), then the seqmap and
     the manifest (``manifest`` gains the per-sequence counts)."""
-    root.mkdir(parents=True, exist_ok=True)
+    _claim(root, manifest)
     total = sum(job.n_frames for job in jobs)
     with Progress(
         TextColumn("synth"),
@@ -184,7 +203,8 @@ def run_jobs(
                         bar.advance(task, queue.get())
                 names = [f.result() for f in futures]
     partial = root / PARTIAL_DIR
-    if partial.exists() and not any(partial.iterdir()):
+    (partial / "manifest.json").unlink()
+    if not any(partial.iterdir()):
         partial.rmdir()
     counts = {name: sequence_counts(root, name) for name in names}
     write_seqmap(root / "evaluate_tracking.seqmap.training", {n: c["frames"] for n, c in counts.items()})
