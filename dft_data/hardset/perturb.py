@@ -172,6 +172,8 @@ def move_points(
     before or after and are copied as they are.
     """
     src = np.asarray(points)
+    if src.ndim != 2 or src.shape[1] != 4:
+        raise ValueError(f"points must be (N, 4) x y z reflectance, got {src.shape}")
     old = np.asarray(boxes_old, dtype=np.float64).reshape(-1, 7)
     new = np.asarray(boxes_new, dtype=np.float64).reshape(-1, 7)
     keep = np.ones(len(src), dtype=bool)
@@ -211,10 +213,13 @@ def move_points(
                 intruder[own[points_in_boxes(pts[own], new[k : k + 1], margin) >= 0]] = True
     removed = cand[intruder]
     keep[removed] = False
-    # np.compress copies the kept rows 5x faster than a boolean row index.
-    out = np.compress(keep, src, axis=0).astype(np.float32, copy=False) if len(removed) else np.array(
-        src, dtype=np.float32
-    )
+    if len(removed):
+        # Each 16-byte record as one void scalar: a 1-D boolean index copies the kept rows several times
+        # faster than indexing the rows of the (N, 4) array.
+        rows = np.ascontiguousarray(src, dtype=np.float32).view(np.dtype((np.void, 16))).reshape(-1)
+        out = rows[keep].view(np.float32).reshape(-1, 4)
+    else:
+        out = np.array(src, dtype=np.float32)
     moved = sel[~intruder[sel]]  # the other candidates kept their coordinates
     out[cand[moved] - np.searchsorted(removed, cand[moved])] = pts[moved]
     return MovedScan(out, keep, len(sel))
