@@ -76,10 +76,11 @@ def bench(
 def demo(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("dft-demo"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    model: Annotated[bool, typer.Option(help="Add detflowtrack+model (seconds a frame on a CPU).")] = False,
 ) -> None:
     """The embedded benchmark in a few minutes: a synthetic val, its hard set, every tracker, HOTA."""
     console.print("dft demo: synthetic KITTI val -> hard set -> simulated detections -> trackers -> HOTA")
-    result = _run(out, None, BenchConfig(), seed, "paper", None, None)
+    result = _run(out, None, replace(BenchConfig(), with_model=model), seed, "paper", None, None)
     console.print(_summary_table(result))
     res = result.results
     if "ab3dmot" in res["val"] and "detflowtrack+oracle" in res["val"]:
@@ -88,6 +89,8 @@ def demo(
             console.print(f"{key}: car HOTA val {v:.2f} -> hard {h:.2f} ({h - v:+.2f})")
     for note in result.notes:
         console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    if not model:
+        console.print("detflowtrack+model: add --model, or run dft bench (the network is the slow part)")
     console.print(f"full tables: {out / 'results.md'}", soft_wrap=True)
 
 
