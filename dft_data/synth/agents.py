@@ -122,7 +122,10 @@ def _segments_needed(max_speed: float, config: SynthConfig) -> int:
     return int(np.ceil((max_speed * config.n_frames * config.dt + 40.0) / config.block_m)) + 2
 
 
-def _stops_at_corners(rng: np.random.Generator, corners: NDArray, p: float, before: float) -> tuple:
+def _stops_at_corners(
+    rng: np.random.Generator, corners: NDArray[np.float64], p: float, before: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Halts ``before`` metres ahead of a share ``p`` of the corners, and their dwell times (1-5 s)."""
     keep = rng.random(len(corners)) < p
     stops = np.maximum(corners[keep] - before, 0.5)
     return stops, rng.uniform(1.0, 5.0, len(stops))
@@ -142,7 +145,10 @@ def heading_wobble(rng: np.random.Generator, n_frames: int, dt: float, amplitude
 _WOBBLE_DEG = {"Car": 0.4, "Van": 0.4, "Cyclist": 2.0, "Pedestrian": 4.0}
 
 
-def _follow(path: Path, driving: Driving, config: SynthConfig, v0: float, ground: Ground, h: float):
+def _follow(
+    path: Path, driving: Driving, config: SynthConfig, v0: float, ground: Ground, h: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Positions (F, 2), headings (F,) and box-centre heights (F,) of a mover ``h`` above the ground."""
     s, _ = drive(path, driving, config.n_frames, config.dt, v0)
     xy, heading = path.pose_at(s)
     return xy, heading, ground.height(xy) + h

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from dft_data.synth.config import SynthConfig
 from dft_data.synth.scene import REFLECTANCE, ground_reflectance
-from dft_data.synth.shapes import transform_mesh
+from dft_data.synth.shapes import Mesh, transform_mesh
 from dft_data.synth.world import SequenceWorld
 
 HDL64_ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.9, 32)])
@@ -49,7 +49,7 @@ class Scan:
     expected: NDArray[np.int64]
 
 
-def _scene(meshes) -> o3d.t.geometry.RaycastingScene:
+def _scene(meshes: list[Mesh]) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     for v, t in meshes:
         scene.add_triangles(

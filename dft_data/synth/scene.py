@@ -6,6 +6,7 @@ World frame: x east, y north, z up (metres). Roads run along ``x = i * block`` a
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -119,7 +120,9 @@ class Prop:
     footprint: NDArray[np.float64]
 
 
-def _road_sides(lo: NDArray[np.float64], hi: NDArray[np.float64], block: float):
+def _road_sides(
+    lo: NDArray[np.float64], hi: NDArray[np.float64], block: float
+) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
     """Every block edge inside the region: (node_a (2,), direction (2,), left normal (2,)) for both sides."""
     i0, i1 = int(np.floor(lo[0] / block)), int(np.ceil(hi[0] / block))
     j0, j1 = int(np.floor(lo[1] / block)), int(np.ceil(hi[1] / block))
