@@ -21,6 +21,7 @@ import open3d as o3d
 from numpy.typing import NDArray
 
 from dft_bench.trackers.common import FrameInput
+from dft_data.errors import DftInputError
 from dft_data.geometry import points_in_boxes
 
 FLOW_SOURCES = ("oracle", "icp", "model")
@@ -188,5 +189,8 @@ def make_flow_source(name: str) -> FlowSource:
     if name == "icp":
         return IcpFlow()
     if name == "model":
-        return ModelFlow()
+        try:
+            return ModelFlow()
+        except ImportError as e:
+            raise DftInputError("--flow", f"model flow needs torch (detflowtrack[model]): {e}") from None
     raise ValueError(f"unknown flow source {name!r} ({', '.join(FLOW_SOURCES)})")
