@@ -254,3 +254,13 @@ def test_project_boxes_hand_case_and_truncation() -> None:
     behind[0, 2] = -10.0
     _, trunc, vis = project_boxes(behind, cam_SE3_lidar, P2, image_size=(100, 80))
     assert not vis[0] and trunc[0] == 1.0
+
+
+def test_points_in_boxes_reads_float32_scans_as_float64() -> None:
+    rng = np.random.default_rng(3)
+    scan = rng.uniform(-10, 10, (30000, 4)).astype(np.float32)
+    boxes = random_boxes(rng, 12, spread=8)
+    boxes[:, 5] = 30.0
+    np.testing.assert_array_equal(
+        points_in_boxes(scan, boxes), points_in_boxes_reference(scan[:, :3].astype(np.float64), boxes)
+    )

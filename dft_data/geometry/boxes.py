@@ -149,7 +149,12 @@ def points_in_boxes(
     A point inside several boxes goes to the one it is deepest in: the smallest
     ``max(|lx|/hl, |ly|/hw, |lz|/hh)``, ties to the lower box index.
     """
-    pts = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"points must be (N, >=3), got {pts.shape}")
+    if pts.dtype not in (np.float32, np.float64) or not pts.flags.c_contiguous:
+        pts = np.ascontiguousarray(pts, dtype=np.float64)
+    # float32 scans are read as they are (no copy); each value widens exactly to float64 in the kernel.
     b = np.ascontiguousarray(as_boxes(boxes)) if len(boxes) else np.zeros((0, 7))
     if pts.shape[0] == 0 or b.shape[0] == 0:
         return np.full(pts.shape[0], -1, dtype=np.int32)
