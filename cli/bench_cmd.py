@@ -40,7 +40,7 @@ def _run(
 ) -> BenchResult:
     with input_errors():
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console,
-                       transient=True)
+                       transient=True, disable=not console.is_terminal)
         with bar:
             result = run_bench(
                 out, root, config, seed, split, seqs, dets,

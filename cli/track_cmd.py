@@ -19,7 +19,7 @@ from dft_data.kitti import TrackingRoot, resolve_sequences
 def _progress(enabled: bool) -> Progress:
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=console, transient=True, disable=not enabled,
+        console=console, transient=True, disable=not (enabled and console.is_terminal),
     )
 
 
