@@ -273,3 +273,21 @@ def test_associate_hungarian_and_greedy_differ_as_expected() -> None:
     assert len(none.matches) == 0 and none.unmatched_detections.tolist() == [0, 1, 2]
     gated = associate(np.array([[-np.inf, 0.5]]), 0.2)
     assert gated.matches.tolist() == [[0, 1]]
+
+
+def test_ab3dmot_cyclist_associates_by_centre_distance() -> None:
+    """Cyclists match by centre distance < 2 m: after 6 still frames a 1.8 m jump keeps the id, 2.3 m does
+    not (the boxes no longer overlap either way, so IoU-based association would lose both)."""
+    cyc = (1.8, 0.6, 1.7)
+
+    def ids_after_jump(jump: float) -> set[int]:
+        trk = AB3DMOT()
+        ids = set()
+        for f in range(10):  # the new track of a lost cyclist is reported from its 3rd hit (frame 8)
+            x = 10.0 + (jump if f >= 6 else 0.0)
+            out = trk.step(FrameInput(f, Detections(_box(x, 0.0, np.pi / 2, cyc)[None], [0.9], ["Cyclist"])))
+            ids.update(out.track_ids.tolist())
+        return ids
+
+    assert len(ids_after_jump(1.8)) == 1
+    assert len(ids_after_jump(2.3)) == 2
