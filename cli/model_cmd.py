@@ -46,7 +46,9 @@ def model_eval_cmd(
     root: Path = typer.Argument(..., help="KITTI tracking root to score on."),
     weights: Path = typer.Option(None, "--weights", help="weights.pt of `dft train` (default: bundled)."),
     config: Path = typer.Option(None, "--config", help="The config JSON of those weights."),
-    split: str = typer.Option("paper-val", "--split", help="Split name, e.g. paper-val."),
+    split: str = typer.Option(
+        "", "--split", help="Split name, e.g. paper-val (default: the config's val_seqs)."
+    ),
     seqs: str = typer.Option("", "--seqs", help="Sequences (comma separated), overriding --split."),
     max_pairs: int = typer.Option(0, "--max-pairs", help="Score every k-th pair to keep at most N (0: all)."),
     icp: bool = typer.Option(True, "--icp/--no-icp", help="Also score the icp flow source."),
@@ -58,6 +60,7 @@ def model_eval_cmd(
         from dft_bench.model.api import load_bundled_model, load_model
         from dft_bench.model.data import RootPairs
         from dft_bench.model.evaluate import evaluate_pairs
+        from dft_bench.model.train import validation_sequences
         from dft_data.kitti.root import TrackingRoot
         from dft_data.kitti.splits import resolve_sequences
 
@@ -65,7 +68,12 @@ def model_eval_cmd(
             raise DftInputError("--weights", "give --weights and --config together (or neither: bundled)")
         runner = load_bundled_model() if weights is None else load_model(weights, config)
         tr = TrackingRoot(root)
-        chosen = resolve_sequences(split=split, seqs=seqs or None, available=tr.sequences())
+        if seqs or split:
+            chosen = resolve_sequences(split=split or None, seqs=seqs or None, available=tr.sequences())
+        else:
+            if runner.run_config is None:
+                raise DftInputError("--seqs", "give --seqs or --split: the model has no run config")
+            chosen = validation_sequences(runner.run_config, tr)
         pairs = RootPairs(tr, chosen, runner.cfg)
         if len(pairs) == 0:
             raise DftInputError(root, f"no frame pairs with scans in sequences {', '.join(chosen)}")

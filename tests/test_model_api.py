@@ -98,3 +98,12 @@ def test_cli_model_eval_on_a_synthetic_pair(tiny_root: Path, tmp_path: Path) -> 
     assert set(scores["ap_r40_percent"]) == {"Car", "Pedestrian", "Cyclist"}
     bad = CliRunner().invoke(app, ["model-eval", str(tiny_root), "--seqs", "7"])
     assert bad.exit_code == 2 and "0007" in bad.output
+
+
+def test_cli_model_eval_defaults_to_the_configs_val_sequences(tiny_root: Path) -> None:
+    from dft_cli.main import app
+    from typer.testing import CliRunner
+
+    # the bundled config validates on 0010-0011, which this one-sequence root lacks
+    result = CliRunner().invoke(app, ["model-eval", str(tiny_root)])
+    assert result.exit_code == 2 and "0010" in result.output

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from dft_bench.model.config import config_from_dict
+from dft_bench.model.config import Config, config_from_dict
 from dft_bench.model.data import select_points
 from dft_bench.model.heads import vote_and_nms
 from dft_bench.model.network import DetFlowNet, FrameEncoding, build_network
@@ -47,15 +47,19 @@ class ModelRunner:
     """Runs a trained :class:`DetFlowNet` on numpy scans (N, 4) float32 in the lidar frame.
 
     The network reads the points of ``cfg.point_range`` (thinned to ``cfg.input_points``); flow is
-    interpolated from its key points to every point given. The encodings of the last few scans are kept
+    interpolated from its key points to every point given. ``run_config`` is the whole run's config
+    (model and training) when loaded from files. The encodings of the last few scans are kept
     (keyed by a hash of the points read), so ``detect(scan_t)`` after ``flow(scan_tm1, scan_t)`` does not
     run the backbone again.
     """
 
-    def __init__(self, model: DetFlowNet, device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self, model: DetFlowNet, device: str | torch.device = "cpu", run_config: Config | None = None
+    ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = model.cfg
+        self.run_config = run_config
         self._cache: OrderedDict[bytes, tuple[torch.Tensor, FrameEncoding]] = OrderedDict()
 
     def clear_cache(self) -> None:
@@ -135,7 +139,7 @@ def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> 
         model.load_state_dict(state)
     except RuntimeError as e:
         raise DftInputError(wpath, f"weights do not fit the config {cpath.name}: {e}") from None
-    return ModelRunner(model, device)
+    return ModelRunner(model, device, cfg)
 
 
 def bundled_paths() -> tuple[Path, Path]:

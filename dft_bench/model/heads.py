@@ -20,7 +20,6 @@ MEAN_SIZES = torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]
 
 NUM_SEG = len(CLASSES) + 1
 BOX_CODE = 3 + 3 * len(CLASSES) + 2  # centre offset, log-size residual per class, sin / cos yaw
-DET_VECTOR = 8
 
 
 class DetectionHead(nn.Module):

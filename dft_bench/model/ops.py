@@ -1,5 +1,5 @@
-"""Point-cloud operators in plain torch (CPU or CUDA): farthest point sampling, k nearest neighbours,
-gathering and inverse-distance interpolation."""
+"""Point-cloud operators in plain torch (CPU or CUDA): farthest point sampling, k nearest neighbours and
+inverse-distance interpolation."""
 
 from __future__ import annotations
 
@@ -60,11 +60,6 @@ def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
     idx = torch.cat(parts) if parts else torch.zeros((0, k), dtype=torch.long, device=query.device)
     dist = (query[:, None, :] - ref[idx]).pow(2).sum(-1).clamp_min(1e-20).sqrt()
     return dist, idx
-
-
-def gather(values: Tensor, idx: Tensor) -> Tensor:
-    """Rows of ``values`` (N, C) at ``idx`` (M, k): (M, k, C)."""
-    return values[idx]
 
 
 def interpolate(query: Tensor, ref: Tensor, ref_values: Tensor, k: int = 3, eps: float = 1e-8) -> Tensor:
