@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import hypothesis.strategies as st
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis.extra.numpy import arrays
 
 torch = pytest.importorskip("torch")
 
@@ -112,3 +115,24 @@ def test_vote_and_nms_threshold_and_empty() -> None:
     b = np.array([[0.0, 0, 0, 1, 1, 1, 0]] * 3)
     boxes, s, names = vote_and_nms(b, np.array([0.1, 0.2, 0.3]), np.zeros(3, np.int64), 0.5, 0.1, 1)
     assert boxes.shape == (0, 7) and s.shape == (0,) and names == []
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    geo=arrays(np.float64, (3, 5), elements=st.floats(0.0, 50.0)),
+    det=arrays(np.float64, (3, 5), elements=st.floats(0.0, 100.0)),
+    perm=st.permutations(range(5)),
+)
+def test_guidance_weights_properties(geo: np.ndarray, det: np.ndarray, perm: list[int]) -> None:
+    w = guidance_weights(torch.from_numpy(geo), torch.from_numpy(det), eps=1e-3).numpy()
+    assert np.all(w > 0)
+    np.testing.assert_allclose(w.sum(1), 1.0, rtol=1e-9)
+    # the weights follow their neighbours under a reordering
+    wp = guidance_weights(torch.from_numpy(geo[:, perm]), torch.from_numpy(det[:, perm]), eps=1e-3).numpy()
+    np.testing.assert_allclose(wp, w[:, perm], rtol=1e-9)
+    # a neighbour closer in both spaces never weighs less
+    for r in range(3):
+        for a in range(5):
+            for b in range(5):
+                if geo[r, a] <= geo[r, b] and det[r, a] <= det[r, b]:
+                    assert w[r, a] >= w[r, b] - 1e-12

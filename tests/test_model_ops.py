@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import hypothesis.strategies as st
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis.extra.numpy import arrays
 
 torch = pytest.importorskip("torch")
 
@@ -79,3 +82,16 @@ def test_interpolate_hand_case() -> None:
     np.testing.assert_allclose(interpolate(q, ref, vals, 3).numpy()[0], want, rtol=1e-6)
     # a query on a reference point takes (almost exactly) its value
     np.testing.assert_allclose(interpolate(ref[:1], ref, vals, 3).numpy()[0], [1, 0, 0], atol=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(pts=arrays(np.float64, st.tuples(st.integers(5, 60), st.just(3)), elements=st.floats(-50, 50)))
+def test_fps_selection_distances_never_grow(pts: np.ndarray) -> None:
+    """Each next FPS point is at least as far from the chosen set as any later one (the covering radius
+    only shrinks), and distinct points are never chosen twice."""
+    m = min(10, pts.shape[0])
+    idx = farthest_point_sample(torch.from_numpy(pts), m).numpy()
+    d = [np.min(np.linalg.norm(pts[idx[:k]] - pts[idx[k]], axis=1)) for k in range(1, m)]
+    assert all(d[k] >= d[k + 1] - 1e-9 for k in range(len(d) - 1))
+    unique = np.unique(pts, axis=0).shape[0]
+    assert len(np.unique(pts[idx], axis=0)) == min(m, unique) or d[-1] == 0.0
