@@ -26,6 +26,7 @@ from dft_data.geometry import SE3, box_motion  # noqa: E402
 SMALL = ModelConfig(
     num_keypoints=96,
     input_points=900,
+    point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0),
     backbone=BackboneConfig(sa1_k=8, sa1_channels=(8, 16), sa2_k=8, sa2_channels=(16, 16)),
     det_channels=16,
     flow_channels=16,
@@ -116,7 +117,7 @@ def test_training_pair_labels() -> None:
 
 def test_select_points_crops_and_thins_deterministically() -> None:
     pts = np.c_[np.linspace(-50, 50, 1001), np.zeros((1001, 3))].astype(np.float32)
-    cfg = ModelConfig(input_points=100, num_keypoints=50)
+    cfg = ModelConfig(input_points=100, num_keypoints=50, point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0))
     idx = select_points(pts, cfg)
     assert len(idx) == 100 and np.all((pts[idx, 0] >= -40.0) & (pts[idx, 0] < 40.0))
     np.testing.assert_array_equal(idx, select_points(pts, cfg))
