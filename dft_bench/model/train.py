@@ -137,7 +137,11 @@ def _write_history(path: Path, hist: list[list[float]]) -> None:
 def _check_same_config(out_dir: Path, cfg: Config) -> None:
     path = out_dir / CONFIG
     if path.exists():
-        previous = config_from_dict(json.loads(path.read_text(encoding="utf-8")), path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as e:
+            raise DftInputError(path, f"invalid JSON: {e.msg}", line=e.lineno) from None
+        previous = config_from_dict(data, path)
         if previous != cfg:
             raise DftInputError(path, "this folder holds a run with a different config; use another --out")
 
