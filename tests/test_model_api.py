@@ -46,6 +46,11 @@ def test_bundled_model_runs_on_cpu() -> None:
     d1, d2, flow2 = runner.detect_and_flow(p1, p2)
     np.testing.assert_array_equal(flow, flow2)  # deterministic, and served from the encoding cache
     np.testing.assert_array_equal(d1.boxes, boxes)
+    idx = np.array([5, 0, 29_999, 17, 5])
+    np.testing.assert_allclose(runner.flow_at(p1, p2, idx), flow[idx], rtol=0, atol=1e-6)
+    ro = p1.copy()
+    ro.flags.writeable = False  # read-only memory-mapped scans are accepted
+    np.testing.assert_array_equal(runner.flow(ro, p2), flow)
 
 
 def test_runner_rejects_bad_shapes_and_files(tmp_path: Path) -> None:

@@ -37,7 +37,10 @@ class Detections:
 
 
 def _as_scan(points: NDArray[np.floating], what: str) -> NDArray[np.float32]:
+    """A writable float32 (N, 4) array (read-only memory-mapped scans are copied: torch needs writable)."""
     p = np.asarray(points, dtype=np.float32)
+    if not p.flags.writeable:
+        p = p.copy()
     if p.ndim != 2 or p.shape[1] != 4:
         raise ValueError(f"{what} must be (N, 4) x y z reflectance, got {p.shape}")
     return p
@@ -109,6 +112,21 @@ class ModelRunner:
         coordinates (points2 (N2, 4)), ego motion included."""
         return self.detect_and_flow(points1, points2)[2]
 
+    def flow_at(
+        self, points1: NDArray[np.floating], points2: NDArray[np.floating], index: NDArray[np.integer]
+    ) -> NDArray[np.float32]:
+        """Scene flow (Q, 3) float32 of the points ``points1[index]`` only: the same values as
+        ``flow(points1, points2)[index]`` (each point's flow is interpolated from the key points on its
+        own), without interpolating the whole scan."""
+        p1, p2 = _as_scan(points1, "points1"), _as_scan(points2, "points2")
+        _, e1 = self._encode(p1)
+        _, e2 = self._encode(p2)
+        query = np.ascontiguousarray(p1[np.asarray(index, dtype=np.intp)])
+        with torch.inference_mode():
+            kp_flow = self.model.keypoint_flow(e1, e2)
+            dense = self.model.dense_flow(torch.from_numpy(query).to(self.device), e1, kp_flow)
+        return dense.cpu().numpy().astype(np.float32)
+
     def detect_and_flow(
         self, points1: NDArray[np.floating], points2: NDArray[np.floating]
     ) -> tuple[Detections, Detections, NDArray[np.float32]]:
@@ -118,7 +136,8 @@ class ModelRunner:
         _, e2 = self._encode(p2)
         with torch.inference_mode():
             kp_flow = self.model.keypoint_flow(e1, e2)
-            dense = self.model.dense_flow(torch.from_numpy(p1).to(self.device), e1, kp_flow)
+            x1 = torch.from_numpy(np.ascontiguousarray(p1)).to(self.device)
+            dense = self.model.dense_flow(x1, e1, kp_flow)
         return self._detections(e1), self._detections(e2), dense.cpu().numpy().astype(np.float32)
 
 

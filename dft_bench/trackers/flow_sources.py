@@ -177,9 +177,7 @@ class ModelFlow:
     ) -> NDArray[np.float64]:
         if prev.points is None or cur.points is None:
             raise ValueError("model flow needs the scans of both frames")
-        # writable copies: scans are read-only memory maps, which torch will not wrap
-        dense = self.model.flow(np.array(prev.points), np.array(cur.points))
-        return np.asarray(dense, dtype=np.float64)[point_index]
+        return np.asarray(self.model.flow_at(prev.points, cur.points, point_index), dtype=np.float64)
 
 
 def make_flow_source(name: str) -> FlowSource:
