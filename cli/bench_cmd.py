@@ -76,7 +76,7 @@ def bench(
 def demo(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("dft-demo"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    model: Annotated[bool, typer.Option(help="Add detflowtrack+model (seconds a frame on a CPU).")] = False,
+    model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
     """The embedded benchmark in a few minutes: a synthetic val, its hard set, every tracker, HOTA."""
     console.print("dft demo: synthetic KITTI val -> hard set -> simulated detections -> trackers -> HOTA")
@@ -90,7 +90,7 @@ def demo(
     for note in result.notes:
         console.print(f"note: {note}", highlight=False, soft_wrap=True)
     if not model:
-        console.print("detflowtrack+model: add --model, or run dft bench (the network is the slow part)")
+        console.print("detflowtrack+model left out (--no-model)")
     console.print(f"full tables: {out / 'results.md'}", soft_wrap=True)
 
 
