@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench-scripts system-deps clean
+.PHONY: demo test bench-scripts system-deps clean
 
 system-deps:
 	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then \
@@ -28,7 +28,8 @@ test: $(STAMP)
 	$(BIN)/pytest -n 2 -q
 
 bench-scripts: $(STAMP)
-	for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+	for f in geometry synth flow hardset augment eval trackers; do \
+		echo "== benchmarks/bench_$$f.py"; $(BIN)/python benchmarks/bench_$$f.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) demo_out bench_out

@@ -58,7 +58,7 @@ class ClassModel:
 
 
 def _default_classes() -> dict[str, ClassModel]:
-    # Hand-set to PointRCNN-like behaviour on KITTI (see docs/readme_trackers.md for the figures).
+    # Hand-set to PointRCNN-like behaviour on KITTI (figures: README, "The detection simulator").
     return {
         "Car": ClassModel(0.96, 55.0, 6.0, (1.0, 0.93, 0.72, 0.45), 6.0, 0.10, 0.004, 0.04, 2.5, 0.02, 1.2,
                           (3.9, 1.6, 1.56)),
