@@ -11,11 +11,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_data.atomic import write_json
-from dft_data.kitti.root import (
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
+from dft_data.kitti.validate import (
     ObjectReport,
-    ObjectRoot,
     RootReport,
-    TrackingRoot,
     frame_ranges,
     validate_object_root,
     validate_tracking_root,

@@ -14,14 +14,9 @@ from dft_data.errors import DftInputError
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import lidar_boxes_to_labels, read_tracking_labels, write_tracking_labels
 from dft_data.kitti.oxts import lidar_poses, world_SE3_imu_to_oxts, write_oxts
-from dft_data.kitti.root import (
-    ObjectRoot,
-    TrackingRoot,
-    frame_ranges,
-    validate_object_root,
-    validate_tracking_root,
-)
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.splits import write_seqmap
+from dft_data.kitti.validate import frame_ranges, validate_object_root, validate_tracking_root
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
 REAL_CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_tracking" / "calib" / "0000.txt"

@@ -13,8 +13,9 @@ from scipy.spatial import cKDTree
 from dft_data.geometry import box_motion, points_to_box_local
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.oxts import ego_motion
-from dft_data.kitti.root import TrackingRoot, validate_tracking_root
+from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import read_seqmap
+from dft_data.kitti.validate import validate_tracking_root
 from dft_data.synth import SynthConfig, build_world, synthesize
 from dft_data.synth.shapes import transform_mesh
 

@@ -12,7 +12,8 @@ from dft_data.errors import DftInputError
 from dft_data.geometry import box_motion, points_to_box_local
 from dft_data.kitti.calib import read_calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, read_tracking_labels
-from dft_data.kitti.root import TrackingRoot, validate_tracking_root
+from dft_data.kitti.root import TrackingRoot
+from dft_data.kitti.validate import validate_tracking_root
 from dft_data.synth import SynthConfig, synthesize
 from dft_data.synth.replay import replay_labels, replay_sources
 

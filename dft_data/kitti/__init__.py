@@ -28,8 +28,9 @@ from dft_data.kitti.oxts import (
     world_SE3_imu_to_oxts,
     write_oxts,
 )
-from dft_data.kitti.root import ObjectRoot, TrackingRoot, validate_object_root, validate_tracking_root
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.splits import SPLITS, read_seqmap, resolve_sequences, split_sequences, write_seqmap
+from dft_data.kitti.validate import validate_object_root, validate_tracking_root
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
 __all__ = [
