@@ -4,6 +4,9 @@ from setuptools import find_packages, setup
 
 cli_packages = ["dft_cli" + p.removeprefix("cli") for p in find_packages(include=["cli", "cli.*"])]
 setup(
-    packages=find_packages(include=["dft_data", "dft_data.*", "dft_bench", "dft_bench.*"]) + cli_packages,
+    # dft_bench.weights holds data only (the bundled model), so it is named here as packages of its own.
+    packages=find_packages(include=["dft_data", "dft_data.*", "dft_bench", "dft_bench.*"])
+    + ["dft_bench.weights", "dft_bench.weights.ablation"]
+    + cli_packages,
     package_dir={"dft_cli": "cli"},
 )
