@@ -203,19 +203,20 @@ def test_move_points_by_hand() -> None:
 def test_move_points_every_box_holds_only_its_object() -> None:
     rng = np.random.default_rng(10)
     boxes = _boxes_grid(rng, 6, gap=0.3)
+    grow = np.array([0.0, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0])  # the 0.05 m margin: length and width only
     clouds = [_cloud(rng, b, 300) for b in boxes]
     scene = np.column_stack([rng.uniform(0, 20, (6000, 2)), rng.uniform(-1.7, 0.5, 6000), rng.random(6000)])
     scene = scene.astype(np.float32)
-    scene = scene[points_in_boxes(scene, boxes, 0.05) < 0]
+    scene = scene[points_in_boxes(scene, boxes + grow) < 0]
     pts = np.concatenate(clouds + [scene])
     fp = perturb_frame(boxes, np.ones(6, dtype=bool), rng, HardsetConfig())
-    owner = points_in_boxes(pts, boxes, 0.05)
+    owner = points_in_boxes(pts, boxes + grow)
     out = move_points(pts, boxes, fp.boxes, 0.05)
     assert out.removed > 0 and out.moved == int((owner >= 0).sum()) == 1800
     assert len(out.points) == len(pts) - out.removed
     assert np.array_equal(out.points, move_points(pts, boxes, fp.boxes, 0.05).points[: len(out.points)])
     kept_owner = owner[out.kept]
-    inside = points_in_boxes_mask(out.points, fp.boxes, 0.05)  # (K, M) in the grown boxes
+    inside = points_in_boxes_mask(out.points, fp.boxes + grow)  # (K, M) in the grown boxes
     # No box holds a point that is not its own object's.
     foreign = inside & (kept_owner[:, None] != np.arange(len(boxes))[None, :])
     assert not foreign.any()
@@ -225,7 +226,7 @@ def test_move_points_every_box_holds_only_its_object() -> None:
         assert len(mine) >= 290
         assert np.all(points_in_boxes(mine, b[None], 1e-4) == 0)
     # Scene points outside every new box are kept bit for bit.
-    scene_kept = scene[points_in_boxes(scene, fp.boxes, 0.05) < 0]
+    scene_kept = scene[points_in_boxes(scene, fp.boxes + grow) < 0]
     assert np.array_equal(out.points[kept_owner < 0], scene_kept)
 
 

@@ -187,6 +187,11 @@ def test_labels_round_trip_to_the_perturbed_boxes(world: dict[str, Path]) -> Non
             assert not (now & ~was).any()
 
 
+def _grown(boxes: np.ndarray) -> np.ndarray:
+    """Boxes with length and width grown by MARGIN on each side, height unchanged."""
+    return boxes + np.array([0.0, 0.0, 0.0, 2 * MARGIN, 2 * MARGIN, 0.0, 0.0])
+
+
 def check_scans(root: Path, out: Path, seqs: tuple[str, ...] | list[str], min_points: int) -> int:
     """Assert every output scan against an independent expectation; returns the points removed."""
     src, dst = TrackingRoot(root), TrackingRoot(out)
@@ -199,15 +204,15 @@ def check_scans(root: Path, out: Path, seqs: tuple[str, ...] | list[str], min_po
             pin = np.asarray(src.read_scan(seq, f))
             pout = np.asarray(dst.read_scan(seq, f))
             # Move each object's points box by box with its SE3, then drop every point that lies in a box
-            # (grown by the margin) that is not its own.
-            owner = points_in_boxes(pin, b_old, MARGIN)
+            # (length and width grown by the margin, as the flow labeller grows them) that is not its own.
+            owner = points_in_boxes(pin, _grown(b_old))
             expect = pin.copy()
             for j in range(len(b_old)):
                 sel = owner == j
                 motion = box_motion(b_old[j], b_new[j])
                 expect[sel, :3] = motion.transform_from(pin[sel, :3]).astype(np.float32)
             near = np.flatnonzero(points_in_boxes(expect, np.concatenate([b_old, b_new]), 2 * MARGIN) >= 0)
-            foreign = points_in_boxes_mask(expect[near], b_new, MARGIN)
+            foreign = points_in_boxes_mask(expect[near], _grown(b_new))
             foreign &= owner[near][:, None] != np.arange(len(b_new))[None, :]
             keep = np.ones(len(pin), dtype=bool)
             keep[near[foreign.any(axis=1)]] = False
@@ -215,7 +220,7 @@ def check_scans(root: Path, out: Path, seqs: tuple[str, ...] | list[str], min_po
             removed += int((~keep).sum())
             # Every kept point lies in at most its own box, and each object keeps its points.
             kept_owner = owner[keep]
-            in_new = points_in_boxes_mask(pout, b_new, MARGIN)
+            in_new = points_in_boxes_mask(pout, _grown(b_new))
             assert not (in_new & (kept_owner[:, None] != np.arange(len(b_new))[None, :])).any()
             counts = np.bincount(kept_owner[kept_owner >= 0], minlength=len(b_new))
             assert np.all(counts[np.bincount(owner[owner >= 0], minlength=len(b_new)) >= min_points] > 0)

@@ -165,8 +165,10 @@ def move_points(
     """Carry each box's points (N, 4) rigidly from boxes_old (M, 7) to boxes_new (M, 7) and drop the points
     that end up inside a box other than their own, so every box holds only its object.
 
-    Ownership follows :func:`dft_data.geometry.points_in_boxes` with every half extent grown by ``margin``
-    (m) before and after the move (faces inside, deepest box wins); a point of box j moves by
+    Ownership follows :func:`dft_data.geometry.points_in_boxes` on the boxes with length and width grown
+    by ``margin`` (m) on each side, height unchanged (the flow labeller's rule, so ``dft flow`` sees exactly
+    the points that moved), before and after the move (faces inside, deepest box wins); a point of box j
+    moves by
     ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``. Only the points that
     :func:`dft_data.hardset.grid.near_boxes` finds near a box are examined; the others are in no box
     before or after and are copied as they are.
@@ -182,7 +184,7 @@ def move_points(
     grow = np.array([0, 0, 0, 2 * margin, 2 * margin, 0, 0])
     cand = np.flatnonzero(near_boxes(src, np.concatenate([old, new]) + grow))
     pts = np.array(src[cand], dtype=np.float32)
-    owner = points_in_boxes(pts, old, margin)
+    owner = points_in_boxes(pts, old + grow)
     changed = np.any(old != new, axis=1)
     sel = np.flatnonzero(np.append(changed, False)[owner])  # owner -1 reads the appended False
     if len(sel):
@@ -196,11 +198,11 @@ def move_points(
         pts[sel, 0] = c * x - s * y + t[:, 0]
         pts[sel, 1] = s * x + c * y + t[:, 1]
         pts[sel, 2] = pts[sel, 2].astype(np.float64) + t[:, 2]
-    new_owner = points_in_boxes(pts, new, margin)
+    grown = new + grow
+    new_owner = points_in_boxes(pts, grown)
     intruder = (new_owner >= 0) & (new_owner != owner)
     # A point deepest in its own box may still lie in a neighbour that overlaps that box (pairs that
     # overlapped in the input may still do): test those pairs explicitly (bounding circles first).
-    grown = new + grow
     r = 0.5 * np.hypot(grown[:, 3], grown[:, 4])
     gap = np.hypot(grown[:, None, 0] - grown[None, :, 0], grown[:, None, 1] - grown[None, :, 1])
     close = gap <= r[:, None] + r
@@ -210,7 +212,7 @@ def move_points(
         for j, k in zip(*np.nonzero(both), strict=True):
             own = np.flatnonzero((owner == j) & ~intruder)
             if len(own):
-                intruder[own[points_in_boxes(pts[own], new[k : k + 1], margin) >= 0]] = True
+                intruder[own[points_in_boxes(pts[own], grown[k : k + 1]) >= 0]] = True
     removed = cand[intruder]
     keep[removed] = False
     if len(removed):
