@@ -41,21 +41,25 @@ class Problem:
         return f"{self.path}:{self.line}" if self.line is not None else str(self.path)
 
 
-def _count(problems: tuple[Problem, ...], severity: str) -> int:
-    return sum(p.severity == severity for p in problems)
+class _ProblemReport:
+    """What both reports share: their ``problems`` (a tuple of :class:`Problem`), counted and exited on."""
 
+    problems: tuple[Problem, ...]
 
-def _exit_code(problems: tuple[Problem, ...]) -> int:
-    """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
-    return 2 if _count(problems, "error") else 1 if _count(problems, "mismatch") else 0
+    def count(self, severity: str) -> int:
+        return sum(p.severity == severity for p in self.problems)
 
+    @property
+    def exit_code(self) -> int:
+        """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
+        return 2 if self.count("error") else 1 if self.count("mismatch") else 0
 
-def _problems_json(problems: tuple[Problem, ...]) -> dict[str, object]:
-    return {
-        "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
-                     for p in problems],
-        "counts": {sev: _count(problems, sev) for sev in SEVERITIES},
-    }
+    def _problems_json(self) -> dict[str, object]:
+        return {
+            "problems": [{"severity": p.severity, "path": str(p.path), "line": p.line, "message": p.message}
+                         for p in self.problems],
+            "counts": {sev: self.count(sev) for sev in SEVERITIES},
+        }
 
 
 @dataclass(frozen=True)
@@ -77,7 +81,7 @@ class SequenceSummary:
 
 
 @dataclass(frozen=True)
-class RootReport:
+class RootReport(_ProblemReport):
     """The summary and the problems of a tracking root."""
 
     root: Path
@@ -85,14 +89,6 @@ class RootReport:
     nested: bool
     sequences: tuple[SequenceSummary, ...]
     problems: tuple[Problem, ...]
-
-    def count(self, severity: str) -> int:
-        return _count(self.problems, severity)
-
-    @property
-    def exit_code(self) -> int:
-        """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
-        return _exit_code(self.problems)
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -105,7 +101,7 @@ class RootReport:
                  "boxes_checked": s.boxes_checked, "boxes_with_points": s.boxes_with_points}
                 for s in self.sequences
             ],
-            **_problems_json(self.problems),
+            **self._problems_json(),
         }
 
 
@@ -333,7 +329,7 @@ def validate_tracking_root(
 
 
 @dataclass(frozen=True)
-class ObjectReport:
+class ObjectReport(_ProblemReport):
     """The summary and the problems of an object root."""
 
     root: Path
@@ -349,20 +345,12 @@ class ObjectReport:
     boxes_with_points: int
     problems: tuple[Problem, ...]
 
-    def count(self, severity: str) -> int:
-        return _count(self.problems, severity)
-
-    @property
-    def exit_code(self) -> int:
-        """2 when a file is malformed, 1 when parts disagree, 0 otherwise (notes do not fail)."""
-        return _exit_code(self.problems)
-
     def to_json(self) -> dict[str, object]:
         return {
             "root": str(self.root), "layout": "nested" if self.nested else "flat", "frames": self.frames,
             "scans": self.scans, "label_files": self.label_files, "calib_files": self.calib_files,
             "label_rows": self.label_rows, "class_rows": self.class_rows, "boxes_checked": self.boxes_checked,
-            "boxes_with_points": self.boxes_with_points, **_problems_json(self.problems),
+            "boxes_with_points": self.boxes_with_points, **self._problems_json(),
         }
 
 
