@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dft_data.atomic import write_npz
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN, FlowLabels, grow_boxes
+from dft_data.flow.labels import DEFAULT_BOX_MARGIN, FlowLabels
 from dft_data.flow.pipeline import (
     FlowConfig,
     PairJob,
@@ -33,7 +33,7 @@ from dft_data.flow.pipeline import (
     plan_sequence,
     run_flow,
 )
-from dft_data.geometry import points_in_boxes, points_to_box_local
+from dft_data.geometry import grow_boxes, points_in_boxes, points_to_box_local
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import read_velodyne

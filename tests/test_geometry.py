@@ -19,6 +19,7 @@ from dft_data.geometry import (
     box_motion,
     camera_to_lidar_boxes,
     giou_3d,
+    grow_boxes,
     iou_3d,
     lidar_to_camera_boxes,
     points_in_boxes,
@@ -264,3 +265,16 @@ def test_points_in_boxes_reads_float32_scans_as_float64() -> None:
     np.testing.assert_array_equal(
         points_in_boxes(scan, boxes), points_in_boxes_reference(scan[:, :3].astype(np.float64), boxes)
     )
+
+
+def test_grow_boxes_grows_length_and_width_only() -> None:
+    boxes = np.array([[1.0, 2.0, -0.8, 4.0, 1.8, 1.5, 0.3]])
+    grown = grow_boxes(boxes, 0.05)
+    np.testing.assert_allclose(grown, [[1.0, 2.0, -0.8, 4.1, 1.9, 1.5, 0.3]])
+    np.testing.assert_array_equal(boxes, [[1.0, 2.0, -0.8, 4.0, 1.8, 1.5, 0.3]])  # input untouched
+    # a point 3 cm beside the box is taken in, one 3 cm below its bottom face is not
+    beside = np.array([[1.0 - 0.93 * np.sin(0.3), 2.0 + 0.93 * np.cos(0.3), -0.8]])
+    below = np.array([[1.0, 2.0, -0.8 - 0.78]])
+    assert points_in_boxes(beside, grown)[0] == 0 and points_in_boxes(beside, boxes)[0] == -1
+    assert points_in_boxes(below, grown)[0] == -1
+    assert grow_boxes(np.zeros((0, 7)), 0.1).shape == (0, 7)

@@ -20,7 +20,7 @@ from dft_data.augment.augmentor import PairAugmentor
 from dft_data.augment.sample import AugmentedPair
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN
 from dft_data.flow.pairs import load_pair
-from dft_data.geometry import SE3, points_in_boxes
+from dft_data.geometry import SE3, grow_boxes, points_in_boxes
 from dft_data.kitti.root import TrackingRoot
 
 IGNORE = -1
@@ -67,7 +67,8 @@ def point_labels(
     n = np.asarray(points).shape[0]
     box_index = np.full(n, -1, dtype=np.int32)
     if b.shape[0]:
-        box_index = points_in_boxes(np.asarray(points)[:, :3].astype(np.float64), b, DEFAULT_BOX_MARGIN)
+        xyz = np.asarray(points)[:, :3].astype(np.float64)
+        box_index = points_in_boxes(xyz, grow_boxes(b, DEFAULT_BOX_MARGIN))
     code = np.array([CLASSES.index(c) + 1 if c in CLASSES else IGNORE for c in cls], dtype=np.int64)
     seg = np.where(box_index >= 0, code[np.maximum(box_index, 0)] if b.shape[0] else 0, 0).astype(np.int64)
     point_boxes = np.zeros((n, 7), dtype=np.float32)

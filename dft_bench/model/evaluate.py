@@ -24,7 +24,7 @@ from dft_bench.trackers.common import Detections, FrameInput
 from dft_bench.trackers.flow_sources import IcpFlow
 from dft_data.augment.sample import AugmentedPair
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN
-from dft_data.geometry import bev_iou, points_in_boxes
+from dft_data.geometry import bev_iou, grow_boxes, points_in_boxes
 
 AP_IOU: dict[str, float] = {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
 """BEV IoU thresholds of a true positive per class."""
@@ -155,7 +155,7 @@ def evaluate_pairs(
         p1 = pair.points1[:, :3].astype(np.float64)
         keep = _in_range(pair.boxes1, runner.cfg.point_range) & (pair.classes1 != "DontCare")
         boxes1 = pair.boxes1[keep]
-        box_of = points_in_boxes(p1, boxes1, DEFAULT_BOX_MARGIN) if len(boxes1) else np.full(len(p1), -1)
+        box_of = points_in_boxes(p1, grow_boxes(boxes1, DEFAULT_BOX_MARGIN))
         inbox = np.flatnonzero((box_of >= 0) & pair.valid)
         err_model.append(np.linalg.norm(flow[inbox] - pair.flow[inbox], axis=1))
         if icp:

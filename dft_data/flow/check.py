@@ -24,10 +24,10 @@ from rich.progress import Progress
 from scipy.spatial import cKDTree
 
 from dft_data.errors import DftInputError
-from dft_data.flow.labels import METHODS, FlowLabels, grow_boxes
+from dft_data.flow.labels import METHODS, FlowLabels
 from dft_data.flow.pipeline import FlowConfig, job_labels, make_job, read_flow_npz, read_manifest
 from dft_data.flow.tracklets import SequenceBoxes, sequence_boxes
-from dft_data.geometry import points_in_boxes, wrap_angle
+from dft_data.geometry import grow_boxes, points_in_boxes, wrap_angle
 from dft_data.kitti.root import TrackingRoot
 
 HIST_BIN_M = 0.001

@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dft_data.geometry import SE3, as_boxes, box_poses, points_in_boxes
+from dft_data.geometry import SE3, as_boxes, box_poses, grow_boxes, points_in_boxes
 
 Method = Literal["transformation", "translation"]
 METHODS: tuple[str, ...] = ("transformation", "translation")
@@ -68,13 +68,6 @@ def _as_ids(ids: NDArray[np.integer], n: int, what: str) -> NDArray[np.int64]:
     if np.unique(a).shape[0] != n:
         raise ValueError(f"{what}: duplicate track ids {a.tolist()}")
     return a
-
-
-def grow_boxes(boxes: NDArray[np.floating], margin: float) -> NDArray[np.float64]:
-    """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side; height unchanged."""
-    b = as_boxes(boxes).copy()
-    b[:, 3:5] += 2.0 * margin
-    return b
 
 
 def box_motions(

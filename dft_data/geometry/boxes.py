@@ -37,6 +37,14 @@ def as_boxes(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
     return b
 
 
+def grow_boxes(boxes: NDArray[np.floating], margin: float) -> NDArray[np.float64]:
+    """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side, height unchanged: the
+    project's box margin (the bottom face lies on the ground, so growing the height takes ground points)."""
+    b = as_boxes(boxes).copy() if len(boxes) else np.zeros((0, 7))
+    b[:, 3:5] += 2.0 * margin
+    return b
+
+
 def box_corners(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
     """Corners (M, 8, 3) of boxes (M, 7); the first four are the bottom face, counter-clockwise."""
     b = as_boxes(boxes)
@@ -145,7 +153,9 @@ def points_in_boxes(
     """Index of the box holding each point: (N,) int32, -1 for none.
 
     points: (N, >=3) lidar frame (only x, y, z are read); boxes: (M, 7); ``margin`` (m) grows every
-    half-extent. Boundary rule: a point on a face is inside (``|local| <= half extent + margin``).
+    half-extent, height included (the project's label margin grows length and width only: pass
+    ``grow_boxes(boxes, margin)`` instead). Boundary rule: a point on a face is inside
+    (``|local| <= half extent + margin``).
     A point inside several boxes goes to the one it is deepest in: the smallest
     ``max(|lx|/hl, |ly|/hw, |lz|/hh)``, ties to the lower box index.
     """

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dft_data.geometry import bev_intersection, box_poses, points_in_boxes, wrap_angle
+from dft_data.geometry import bev_intersection, box_poses, grow_boxes, points_in_boxes, wrap_angle
 from dft_data.hardset.config import HardsetConfig
 from dft_data.hardset.grid import near_boxes
 
@@ -181,10 +181,9 @@ def move_points(
     keep = np.ones(len(src), dtype=bool)
     if len(old) == 0 or len(src) == 0:
         return MovedScan(np.array(src, dtype=np.float32), keep, 0)
-    grow = np.array([0, 0, 0, 2 * margin, 2 * margin, 0, 0])
-    cand = np.flatnonzero(near_boxes(src, np.concatenate([old, new]) + grow))
+    cand = np.flatnonzero(near_boxes(src, grow_boxes(np.concatenate([old, new]), margin)))
     pts = np.array(src[cand], dtype=np.float32)
-    owner = points_in_boxes(pts, old + grow)
+    owner = points_in_boxes(pts, grow_boxes(old, margin))
     changed = np.any(old != new, axis=1)
     sel = np.flatnonzero(np.append(changed, False)[owner])  # owner -1 reads the appended False
     if len(sel):
@@ -198,7 +197,7 @@ def move_points(
         pts[sel, 0] = c * x - s * y + t[:, 0]
         pts[sel, 1] = s * x + c * y + t[:, 1]
         pts[sel, 2] = pts[sel, 2].astype(np.float64) + t[:, 2]
-    grown = new + grow
+    grown = grow_boxes(new, margin)
     new_owner = points_in_boxes(pts, grown)
     intruder = (new_owner >= 0) & (new_owner != owner)
     # A point deepest in its own box may still lie in a neighbour that overlaps that box (pairs that
