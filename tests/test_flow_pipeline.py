@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import typer
+from dft_cli import flow_cmd
 from test_flow_world import ENDING_TRACK, OBJECTS, build_world
+from typer.testing import CliRunner
 
 from dft_data.errors import DftInputError
 from dft_data.flow.pipeline import FlowConfig, read_flow_npz, run_flow
@@ -175,7 +178,16 @@ def test_workers_and_dask_give_identical_bytes(world: Path, tmp_path: Path) -> N
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
         address = cluster.scheduler_address
         run_flow(world, tmp_path / "dask", ["0000", "0001"], FlowConfig(), scheduler=address, progress=False)
+        # the same jobs through the command line's --scheduler
+        app = typer.Typer()
+        flow_cmd.register(app)
+        args = [str(world), str(tmp_path / "dask_cli"), "--seqs", "0,1", "--scheduler", address]
+        seen = len(cluster.scheduler.transition_log)
+        result = CliRunner().invoke(app, ["flow", *args])
+        assert result.exit_code == 0, result.output
+        assert len(cluster.scheduler.transition_log) > seen  # the pairs ran on the cluster
     assert _files(tmp_path / "dask") == one
+    assert _files(tmp_path / "dask_cli") == one
 
 
 def test_bad_inputs_name_the_file(tmp_path: Path) -> None:
