@@ -9,7 +9,7 @@ import typer
 from dft_cli.common import console, input_errors
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dft_bench.detections import SimulatorConfig, sequence_detection_path, write_simulated_detections
+from dft_bench.detections import SimulatorConfig, has_sequence_detections, write_simulated_detections
 from dft_bench.trackers.flow_sources import FLOW_SOURCES
 from dft_bench.trackers.runner import TRACKERS, TrackerSpec, run_tracker
 from dft_data.errors import DftInputError
@@ -51,7 +51,7 @@ def track(
         if not dets.is_dir():
             raise DftInputError(dets, "detection folder missing")
         if split is None and seqs is None:
-            sequences = [s for s in tr.sequences() if sequence_detection_path(dets, s).is_file()]
+            sequences = [s for s in tr.sequences() if has_sequence_detections(dets, s)]
             if not sequences:
                 raise DftInputError(dets, "no detection file SSSS.txt for any sequence of the root")
         else:

@@ -24,3 +24,11 @@ def kitti_object() -> Path:
     if not KITTI_OBJECT.exists():
         pytest.fail(f"real KITTI object frames expected at {KITTI_OBJECT}")
     return KITTI_OBJECT
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """../shared/data: real labels, PointRCNN detections and AB3DMOT's own outputs (see its README)."""
+    if not (SHARED_DATA / "detections").exists():
+        pytest.fail(f"the shared real data expected at {SHARED_DATA}")
+    return SHARED_DATA

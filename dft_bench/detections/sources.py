@@ -1,9 +1,17 @@
-"""Detection files read into per-frame lidar detections: KITTI tracking result files (18 columns) and
-AB3DMOT's comma-separated files, one file per sequence ``DETS/SSSS.txt``; the format is told by the
-file's first non-empty line (commas -> AB3DMOT)."""
+"""Detection files read into per-frame lidar detections.
+
+Layouts of a detections folder DETS:
+- one file per sequence, ``DETS/SSSS.txt`` (or TrackEval's ``DETS/data/SSSS.txt``), in KITTI tracking
+  results (18 columns) or AB3DMOT's comma-separated format; the format is told by the file's first
+  non-empty line (commas -> AB3DMOT);
+- AB3DMOT's per-class folders as released, ``DETS/<detector>_<Class>_<split>/SSSS.txt`` with Class one of
+  Car, Pedestrian, Cyclist (e.g. ``pointrcnn_Car_val/0001.txt``); the classes of one sequence are read
+  and concatenated. A class folder without the sequence's file counts as no detections of that class.
+"""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -63,14 +71,70 @@ def detections_by_frame(df: pd.DataFrame, calib: Calib) -> dict[int, Detections]
     }
 
 
-def sequence_detection_path(dets_dir: str | Path, seq: str) -> Path:
-    """``DETS/SSSS.txt``; also accepts TrackEval's ``DETS/data/SSSS.txt``."""
+_CLASS_FOLDER = re.compile(r"^(?P<detector>.+)_(?P<cls>Car|Pedestrian|Cyclist)_(?P<split>[^_]+)$")
+
+
+def per_class_folders(dets_dir: str | Path) -> list[Path]:
+    """AB3DMOT's per-class folders ``<detector>_<Class>_<split>`` under ``dets_dir`` (sorted), or [] when
+    the folder has another layout. More than one detector or split is ambiguous and refused."""
+    d = Path(dets_dir)
+    if not d.is_dir():
+        return []
+    found = sorted(p for p in d.iterdir() if p.is_dir() and _CLASS_FOLDER.match(p.name))
+    sets = sorted({(m["detector"], m["split"]) for p in found if (m := _CLASS_FOLDER.match(p.name))})
+    if len(sets) > 1:
+        names = ", ".join(f"{det}_<Class>_{split}" for det, split in sets)
+        raise DftInputError(d, f"several per-class detection sets ({names}); give a folder with one of them")
+    return found
+
+
+def sequence_detection_paths(dets_dir: str | Path, seq: str) -> list[Path]:
+    """The files holding sequence ``seq``'s detections: ``[DETS/SSSS.txt]`` (or ``DETS/data/SSSS.txt``),
+    or, for AB3DMOT's per-class layout, each class folder's ``SSSS.txt`` that exists."""
+    classes = per_class_folders(dets_dir)
+    if classes:
+        return [p for c in classes if (p := c / f"{seq}.txt").is_file()]
     d = Path(dets_dir)
     direct = d / f"{seq}.txt"
     nested = d / "data" / f"{seq}.txt"
-    return nested if not direct.is_file() and nested.is_file() else direct
+    return [nested if not direct.is_file() and nested.is_file() else direct]
+
+
+def sequence_detection_path(dets_dir: str | Path, seq: str) -> Path:
+    """``DETS/SSSS.txt``; also accepts TrackEval's ``DETS/data/SSSS.txt``. For the per-class layout, the
+    first class file of the sequence (or the Car folder's path when there is none)."""
+    paths = sequence_detection_paths(dets_dir, seq)
+    if paths:
+        return paths[0]
+    return per_class_folders(dets_dir)[0] / f"{seq}.txt"
+
+
+def has_sequence_detections(dets_dir: str | Path, seq: str) -> bool:
+    """Whether ``dets_dir`` holds a detection file of ``seq`` (in any layout)."""
+    return any(p.is_file() for p in sequence_detection_paths(dets_dir, seq))
+
+
+def detection_sequences(dets_dir: str | Path) -> list[str]:
+    """The sequences (``SSSS``) that ``dets_dir`` holds detection files for, sorted."""
+    d = Path(dets_dir)
+    folders = per_class_folders(d) or [d, d / "data"]
+    names = {p.stem for f in folders if f.is_dir() for p in f.glob("*.txt")}
+    return sorted(n for n in names if re.fullmatch(r"\d{4}", n))
+
+
+def read_sequence_detection_rows(dets_dir: str | Path, seq: str) -> pd.DataFrame:
+    """Detections of sequence ``seq`` as label rows with scores (camera frame), from any layout; rows keep
+    the order of their files (class folders in name order), frames as written."""
+    paths = sequence_detection_paths(dets_dir, seq)
+    if not paths or not any(p.is_file() for p in paths):
+        missing = paths[0] if paths else sequence_detection_path(dets_dir, seq)
+        raise DftInputError(missing, "detection file missing")
+    frames = [read_detection_file(p) for p in paths]
+    if len(frames) == 1:
+        return frames[0]
+    return pd.concat(frames, ignore_index=True)
 
 
 def load_sequence_detections(dets_dir: str | Path, seq: str, calib: Calib) -> dict[int, Detections]:
-    """The detections of sequence ``seq`` under ``dets_dir`` in the lidar frame, by frame."""
-    return detections_by_frame(read_detection_file(sequence_detection_path(dets_dir, seq)), calib)
+    """The detections of sequence ``seq`` under ``dets_dir`` (any layout) in the lidar frame, by frame."""
+    return detections_by_frame(read_sequence_detection_rows(dets_dir, seq), calib)
