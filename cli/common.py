@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from dft_data.errors import DftInputError
 
@@ -14,11 +16,26 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+def _os_error_text(e: OSError) -> str:
+    """``path: strerror`` of an OSError: the destination of a failed rename, else its file."""
+    path = e.filename2 if e.filename2 is not None else e.filename
+    why = e.strerror or str(e)
+    return f"{path}: {why}" if path is not None else why
+
+
 @contextlib.contextmanager
 def input_errors() -> Iterator[None]:
-    """Report a :class:`DftInputError` as ``error: path:line: message`` and exit with status 2."""
+    """Report a :class:`DftInputError` as ``error: path:line: message``, and an OSError (an unreadable
+    input, a read-only or full disk, an output path under a file or naming a folder) as
+    ``error: path: strerror``; both exit with status 2."""
     try:
         yield
     except DftInputError as e:
-        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2) from None
+        _fail(str(e))
+    except OSError as e:
+        _fail(_os_error_text(e))
+
+
+def _fail(text: str) -> NoReturn:
+    err_console.print(f"[bold red]error:[/] {escape(text)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=2) from None

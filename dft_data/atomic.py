@@ -4,6 +4,7 @@ crash or Ctrl-C never leaves a half-written file behind."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
@@ -21,10 +22,19 @@ os.umask(_UMASK)
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it is renamed to ``path``, on error removed."""
+    """Yield a temporary path beside ``path``; on success it is renamed to ``path``, on error removed.
+
+    An OSError about the temporary file (or about no file: a full disk) is raised naming ``path``.
+    """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as e:  # a file where the output folder should be
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), e.filename) from e
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, str(target)) from e
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -32,6 +42,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         # mkstemp creates 0600 files; give the output the permissions a plain open() would.
         os.chmod(tmp_path, 0o666 & ~_UMASK)
         os.replace(tmp_path, target)
+    except OSError as e:
+        if e.errno is not None and (e.filename is None or str(e.filename) == tmp):
+            raise OSError(e.errno, e.strerror, str(target)) from e
+        raise
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

@@ -150,17 +150,21 @@ def test_missing_label_file_names_it(tmp_path: Path) -> None:
 
 
 _finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+_size = st.floats(1e-3, 1e4, allow_nan=False, allow_infinity=False)
 
 
 @st.composite
 def label_frames(draw: st.DrawFn) -> pd.DataFrame:
+    """Valid label rows: box dimensions > 0 and a track id at most once (the reader refuses the rest)."""
     n = draw(st.integers(0, 12))
     data = {
         "frame": draw(st.lists(st.integers(0, 5000), min_size=n, max_size=n)),
-        "track_id": draw(st.lists(st.integers(-1, 10_000), min_size=n, max_size=n)),
+        "track_id": draw(st.lists(st.integers(-1, 10_000), min_size=n, max_size=n, unique=True)),
         "type": draw(st.lists(st.sampled_from(TRACKING_TYPES), min_size=n, max_size=n)),
         "occluded": draw(st.lists(st.integers(-1, 3), min_size=n, max_size=n)),
     }
+    for c in ("h", "w", "l"):
+        data[c] = draw(st.lists(_size, min_size=n, max_size=n))
     for c in NUMERIC:
         if c not in data:
             data[c] = draw(st.lists(_finite, min_size=n, max_size=n))

@@ -175,9 +175,16 @@ def test_validate_finds_problems(tmp_path: Path) -> None:
     lines = (part / "label_02" / "0000.txt").read_text().splitlines()
     (part / "label_02" / "0000.txt").write_text("\n".join(lines[:4] + [lines[4] + " 1 2"] + lines[5:]) + "\n")
     (part / "velodyne" / "0001" / "000001.bin").write_bytes(b"\0" * 20)
+    nan_scan = part / "velodyne" / "0001" / "000007.bin"
+    pts = np.fromfile(nan_scan, dtype=np.float32).reshape(-1, 4)
+    pts[5, 1] = np.nan
+    pts.tofile(nan_scan)
     found = _problems(base)
     assert ("error", "0000.txt", 5, "expected 17 or 18 columns (the same on every line), got 19") in found
-    assert ("error", "000001.bin", None, "size 20 bytes is not a multiple of 16") in found
+    assert ("error", "000001.bin", None, "size 20 bytes is not a multiple of 16 (float32 x y z r)") in found
+    nan_errors = [p for p in found if p[1] == "000007.bin"]
+    assert len(nan_errors) == 1 and nan_errors[0][0] == "error"
+    assert nan_errors[0][3].startswith(f"point 5 of {len(pts)} is not finite (x y z r = ")
     assert validate_tracking_root(TrackingRoot(base)).exit_code == 2
 
 
@@ -187,16 +194,15 @@ def test_validate_mismatches(tmp_path: Path) -> None:
     lpath = part / "label_02" / "0000.txt"
     df = read_tracking_labels(lpath)
     extra = df.iloc[[0]].assign(frame=15)  # a label beyond the 12 scans and oxts lines
-    dup = df.iloc[[3]]  # frame 1, track 0 again
-    changed = df.iloc[[6]].assign(type="Truck")  # track 0 (a Car) again in frame 2, as a Truck
-    write_tracking_labels(lpath, pd.concat([df, dup, changed, extra], ignore_index=True))
+    changed = df.iloc[[6]].assign(type="Truck", track_id=7)  # track 7 of frame 2 is a Car, then a Truck
+    write_tracking_labels(lpath, pd.concat([df, changed.assign(type="Car", track_id=7, frame=1), changed,
+                                            extra], ignore_index=True))
     (part / "calib" / "0001.txt").unlink()
     oxts_lines = (part / "oxts" / "0001.txt").read_text().splitlines()
     (part / "oxts" / "0001.txt").write_text("\n".join(oxts_lines[:8]) + "\n")
     found = _problems(base)
     n = len(df)
-    assert ("mismatch", "0000.txt", n + 1, "track 0 appears twice in frame 1 (2 duplicate row(s))") in found
-    assert ("mismatch", "0000.txt", n + 2, "track 0 changes type to Truck (was Car)") in found
+    assert ("mismatch", "0000.txt", n + 2, "track 7 changes type to Truck (was Car)") in found
     assert ("mismatch", "0000.txt", n + 3, "label frame 15 beyond the last scan 11") in found
     assert ("mismatch", "0000.txt", n + 3, "label frame 15 beyond the 12 oxts lines") in found
     assert ("mismatch", "0001.txt", None, "calibration missing") in found
@@ -206,6 +212,10 @@ def test_validate_mismatches(tmp_path: Path) -> None:
     report = validate_tracking_root(TrackingRoot(base))
     assert report.count("error") == 0 and report.exit_code == 1
     assert report.sequences[0].frames == 16
+    # a track twice in one frame is refused by the reader: an error of that file and line
+    write_tracking_labels(lpath, pd.concat([df, df.iloc[[3]]], ignore_index=True))  # frame 1, track 0
+    found = _problems(base)
+    assert ("error", "0000.txt", n + 1, "track id 0 appears twice in frame 1 (first on line 4)") in found
 
 
 def test_box_check_catches_a_wrong_calibration(tmp_path: Path) -> None:

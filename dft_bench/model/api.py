@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from dft_bench.model.checkpoint import one_line, read_state
 from dft_bench.model.config import Config, config_from_dict
 from dft_bench.model.data import select_points
 from dft_bench.model.heads import vote_and_nms
@@ -150,14 +151,11 @@ def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> 
         raise DftInputError(cpath, f"cannot read model config: {e}") from None
     cfg = config_from_dict(data, cpath)
     model = build_network(cfg.model)
-    try:
-        state = torch.load(wpath, map_location="cpu", weights_only=True)
-    except Exception as e:  # a bad file raises OSError, RuntimeError or the unpickler's own error
-        raise DftInputError(wpath, f"cannot read weights: {e}") from None
+    state = read_state(wpath, what="weights")
     try:
         model.load_state_dict(state)
-    except RuntimeError as e:
-        raise DftInputError(wpath, f"weights do not fit the config {cpath.name}: {e}") from None
+    except (RuntimeError, TypeError, AttributeError) as e:
+        raise DftInputError(wpath, f"weights do not fit the config {cpath.name}: {one_line(e)}") from None
     return ModelRunner(model, device, cfg)
 
 

@@ -21,6 +21,7 @@ import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from torch import Tensor
 
+from dft_bench.model.checkpoint import one_line, read_state
 from dft_bench.model.config import Config, config_from_dict
 from dft_bench.model.data import RootPairs, TrainingPair
 from dft_bench.model.losses import box_loss, flow_loss, segmentation_loss
@@ -176,11 +177,14 @@ def train(
     step, hist = 0, []
     ckpt = out / CHECKPOINT
     if ckpt.exists():
-        state = torch.load(ckpt, map_location=device, weights_only=True)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-        hist = state["history"].tolist()
+        state = read_state(ckpt, device)
+        try:
+            model.load_state_dict(state["model"])
+            opt.load_state_dict(state["optimizer"])
+            step = int(state["step"])
+            hist = state["history"].tolist()
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
+            raise DftInputError(ckpt, f"not a checkpoint of this run's model: {one_line(e)}") from None
     start = step
     end = t.steps if stop_after is None else min(t.steps, step + stop_after)
     model.train()

@@ -300,6 +300,7 @@ def run_flow(
 ) -> dict[str, Any]:
     """Label every pair of ``sequences`` into ``out``; returns the manifest written to OUT/manifest.json.
 
+    When no sequence has a pair of scans, :class:`DftInputError` is raised before anything is written.
     ``workers`` > 1 uses a process pool; ``scheduler`` (``tcp://HOST:PORT``) submits the jobs to a Dask
     cluster instead (``out`` and the root must then be on storage the workers share).
     """
@@ -312,6 +313,11 @@ def run_flow(
     resume = resume and old is not None and old.get("options") == config.options()
 
     plans = [plan_sequence(root, seq, out, config) for seq in sorted(set(sequences))]
+    if not any(plan.jobs for plan in plans):
+        skipped = sum(len(plan.skipped) for plan in plans)
+        names = ", ".join(plan.seq for plan in plans) or "none"
+        raise DftInputError(root.base / "velodyne", f"no frame pair with both scans in sequences {names}: "
+                            f"nothing to label ({skipped} pair(s) skipped)")
     seqs: dict[str, dict] = {}
     if resume and old is not None and old.get("complete") is True and isinstance(old.get("sequences"), dict):
         seqs = dict(old["sequences"])

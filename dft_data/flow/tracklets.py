@@ -81,13 +81,15 @@ def sequence_boxes(
     """Split a sequence's label rows (``read_tracking_labels``) into per-frame lidar boxes.
 
     Rows of ``classes`` are ``selected``; other types except DontCare are ``excluded`` (their points get
-    no object label). A track id seen twice in one frame is a :class:`DftInputError` naming the file.
+    no object label). An object row without a track id (< 0) is a :class:`DftInputError` naming the file
+    (the label reader already refuses a track id twice in one frame).
     """
     df = labels[labels["type"] != "DontCare"]
-    dup = df.duplicated(["frame", "track_id"])
-    if dup.any():
-        row = df[dup].iloc[0]
-        raise DftInputError(label_path, f"track id {row['track_id']} appears twice in frame {row['frame']}")
+    untracked = df["track_id"] < 0
+    if untracked.any():
+        row = df[untracked].iloc[0]
+        raise DftInputError(label_path, f"{row['type']} in frame {row['frame']} has no track id "
+                            f"({row['track_id']}): flow labels need every object tracked")
     boxes = labels_to_lidar_boxes(df, calib) if len(df) else np.zeros((0, 7))
     chosen = df["type"].isin(list(classes)).to_numpy()
     return SequenceBoxes(

@@ -74,9 +74,11 @@ class Calib:
 
 
 def read_calib(path: str | Path) -> Calib:
-    """Parse a KITTI calibration file of either spelling; a missing or malformed key names the line."""
+    """Parse a KITTI calibration file of either spelling; a missing or malformed key, or a matrix given twice
+    (the same key twice, or both spellings such as ``R_rect`` and ``R0_rect``), names the line."""
     path = Path(path)
     values: dict[str, NDArray[np.float64]] = {}
+    first: dict[str, tuple[str, int]] = {}  # matrix -> (key as spelled, line) where it was given
     try:
         lines = path.read_text().splitlines()
     except OSError as e:
@@ -90,6 +92,12 @@ def read_calib(path: str | Path) -> Calib:
         if key not in _ALIASES:
             continue
         name = _ALIASES[key]
+        if name in first:
+            spelled, line = first[name]
+            again = "again" if spelled == key else f"again as {key}"
+            raise DftInputError(path, f"{name} given twice: first as {spelled} on line {line}, {again} here",
+                                lineno)
+        first[name] = (key, lineno)
         try:
             nums = np.array([float(v) for v in rest.split()], dtype=np.float64)
         except ValueError as e:

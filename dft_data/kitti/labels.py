@@ -4,7 +4,8 @@ conversion to and from lidar boxes.
 
 Camera-frame columns: ``h w l`` (m), ``x y z`` the bottom centre in the rectified camera frame, ``ry``
 about camera +y, ``alpha`` the observation angle, ``x1 y1 x2 y2`` the 2D box in image pixels. DontCare rows
-carry track id -1 and dummy 3D values (-1000 / -10); they are read and written like any other row.
+carry track id -1 and dummy 3D values (-1000 / -10, or -1 dimensions in label_2); they are read and written
+like any other row, and are the only rows allowed box dimensions <= 0.
 """
 
 from __future__ import annotations
@@ -121,7 +122,38 @@ def _parse_labels(path: str | Path, columns: list[str], types: tuple[str, ...]) 
         if c == "frame" and (col < 0).any():
             raise DftInputError(path, "frame must be >= 0", linenos[int(np.argmax(col < 0))])
         data[c] = col
-    return pd.DataFrame(data)[cols]
+    df = pd.DataFrame(data)[cols]
+    _check_dimensions(path, df, linenos)
+    if "track_id" in cols:
+        _check_unique_tracks(path, df, linenos)
+    return df
+
+
+def _check_dimensions(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
+    """Every object but DontCare (whose -1 / -1000 dummies are KITTI's convention) needs h, w, l > 0."""
+    hwl = df[["h", "w", "l"]].to_numpy()
+    bad = (df["type"] != "DontCare").to_numpy() & (hwl <= 0).any(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        h, w, l = hwl[i]  # noqa: E741  (KITTI's name for the length)
+        raise DftInputError(
+            path, f"box dimensions h w l must be > 0 for a {df['type'].iat[i]} row, got {h:g} {w:g} {l:g}",
+            linenos[i],
+        )
+
+
+def _check_unique_tracks(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
+    """A track id (>= 0, DontCare rows aside) may appear at most once a frame; names the second line."""
+    tracked = df[(df["type"] != "DontCare") & (df["track_id"] >= 0)][["frame", "track_id"]]
+    dup = tracked.duplicated(keep="first").to_numpy()
+    if dup.any():
+        second = tracked.index[int(np.argmax(dup))]
+        frame, track = int(df["frame"].iat[second]), int(df["track_id"].iat[second])
+        same = tracked[(tracked["frame"] == frame) & (tracked["track_id"] == track)]
+        raise DftInputError(
+            path, f"track id {track} appears twice in frame {frame} (first on line {linenos[same.index[0]]})",
+            linenos[second],
+        )
 
 
 def _empty(columns: list[str]) -> pd.DataFrame:
@@ -156,7 +188,9 @@ def _format_labels(df: pd.DataFrame, columns: list[str], precision: int) -> str:
 def read_tracking_labels(path: str | Path) -> pd.DataFrame:
     """A ``label_02`` file (17 columns, or 18 with ``score``) as a DataFrame with :data:`LABEL_COLUMNS`
     (+ ``score``): frame / track_id / occluded int64, type str, the rest float64. An empty file gives an
-    empty frame. A wrong column count, unknown type, non-numeric or non-finite value names the line."""
+    empty frame. A wrong column count, unknown type, non-numeric or non-finite value, a box dimension <= 0
+    (DontCare rows aside) or a track id >= 0 twice in one frame raises :class:`DftInputError` naming the
+    line."""
     return _parse_labels(path, LABEL_COLUMNS, TRACKING_TYPES)
 
 
@@ -166,7 +200,8 @@ def write_tracking_labels(path: str | Path, df: pd.DataFrame, precision: int = 6
 
 
 def read_object_labels(path: str | Path) -> pd.DataFrame:
-    """A ``label_2`` file (15 columns, or 16 with ``score``) as a DataFrame with :data:`OBJECT_COLUMNS`."""
+    """A ``label_2`` file (15 columns, or 16 with ``score``) as a DataFrame with :data:`OBJECT_COLUMNS`;
+    bad rows are refused as in :func:`read_tracking_labels`."""
     return _parse_labels(path, OBJECT_COLUMNS, OBJECT_TYPES)
 
 

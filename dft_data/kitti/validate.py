@@ -21,6 +21,7 @@ from dft_data.kitti.calib import Calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, read_rows
 from dft_data.kitti.root import ObjectRoot, TrackingRoot, numbered_names
 from dft_data.kitti.splits import read_seqmap
+from dft_data.kitti.velodyne import read_velodyne
 
 #: Problem severities, worst first: a file that does not parse; parts that disagree; facts worth knowing.
 SEVERITIES = ("error", "mismatch", "note")
@@ -127,7 +128,7 @@ def _label_line_numbers(path: Path) -> list[int]:
 
 
 def _check_labels(path: Path, df: pd.DataFrame, problems: list[Problem]) -> None:
-    """Duplicated (frame, track) pairs, tracks that change type, objects without a track id."""
+    """Tracks that change type, objects without a track id (the reader refuses a track twice a frame)."""
     lines = _label_line_numbers(path)
     objects = df["type"] != "DontCare"
     no_id = np.flatnonzero(objects.to_numpy() & (df["track_id"].to_numpy() < 0))
@@ -135,14 +136,6 @@ def _check_labels(path: Path, df: pd.DataFrame, problems: list[Problem]) -> None
         problems.append(Problem("mismatch", path, f"{len(no_id)} object row(s) without a track id (id < 0)",
                                 lines[no_id[0]]))
     tracked = df[objects & (df["track_id"] >= 0)]
-    dup = np.flatnonzero(tracked.duplicated(["frame", "track_id"]).to_numpy())
-    if len(dup):
-        row = tracked.iloc[dup[0]]
-        problems.append(Problem(
-            "mismatch", path,
-            f"track {row['track_id']} appears twice in frame {row['frame']} ({len(dup)} duplicate row(s))",
-            lines[tracked.index[dup[0]]],
-        ))
     first_type = tracked.groupby("track_id")["type"].transform("first")
     changed = np.flatnonzero((tracked["type"] != first_type).to_numpy())
     if len(changed):
@@ -173,10 +166,12 @@ def _boxes_with_points(points: NDArray[np.float32], boxes: NDArray[np.float64]) 
     return int(np.count_nonzero(np.bincount(idx[idx >= 0], minlength=len(boxes))))
 
 
-def _check_scan_size(path: Path, problems: list[Problem]) -> None:
-    size = path.stat().st_size
-    if size % 16:
-        problems.append(Problem("error", path, f"size {size} bytes is not a multiple of 16"))
+def _check_scan(path: Path, problems: list[Problem]) -> None:
+    """A scan that :func:`read_velodyne` refuses (size, NaN or inf values) is an error of that file."""
+    try:
+        read_velodyne(path)
+    except DftInputError as e:
+        problems.append(Problem("error", e.path, e.message, e.line))
 
 
 def _box_check(
@@ -225,7 +220,7 @@ def _validate_sequence(
             problems.append(Problem("error", e.path, e.message, e.line))
     scans = root.scan_frames(seq)
     for f in scans:
-        _check_scan_size(root.velodyne_path(seq, f), problems)
+        _check_scan(root.velodyne_path(seq, f), problems)
 
     label_frames = int(labels["frame"].max()) + 1 if labels is not None and len(labels) else 0
     frames = max(oxts_frames or 0, label_frames, scans[-1] + 1 if scans else 0)
@@ -303,11 +298,11 @@ def _check_seqmaps(root: TrackingRoot, frames: dict[str, int], problems: list[Pr
 def validate_tracking_root(
     root: TrackingRoot, on_sequence: Callable[[str], None] | None = None, box_check_frames: int = 10
 ) -> RootReport:
-    """Check every sequence of a root: malformed files (errors), parts that disagree (mismatches: a label
-    frame beyond the scans or the oxts, a missing calibration, a track twice in a frame or changing type,
-    fewer than half the labelled boxes of ``box_check_frames`` frames a sequence (0: none, < 0: all)
-    holding any scan point, seqmaps naming absent sequences or other frame counts) and missing scans
-    (notes). ``on_sequence`` is called after each sequence."""
+    """Check every sequence of a root: malformed files (errors; every scan is read in full for NaN or inf
+    values), parts that disagree (mismatches: a label frame beyond the scans or the oxts, a missing
+    calibration, a track changing type, fewer than half the labelled boxes of ``box_check_frames`` frames a
+    sequence (0: none, < 0: all) holding any scan point, seqmaps naming absent sequences or other frame
+    counts) and missing scans (notes). ``on_sequence`` is called after each sequence."""
     problems: list[Problem] = []
     for part, digits, suffix in (("label_02", 4, ".txt"), ("calib", 4, ".txt"), ("oxts", 4, ".txt")):
         folder = root.base / part
@@ -357,9 +352,10 @@ class ObjectReport(_ProblemReport):
 def validate_object_root(
     root: ObjectRoot, on_frame: Callable[[int], None] | None = None, box_check_frames: int = 10
 ) -> ObjectReport:
-    """Check an object root: malformed labels / calibrations / scans (errors), labels without a scan or a
-    calibration (mismatches), and on ``box_check_frames`` evenly spread labelled frames (0: none, < 0: all)
-    that at least half the labelled boxes hold a scan point. ``on_frame`` is called after each frame."""
+    """Check an object root: malformed labels / calibrations / scans (errors; every scan is read in full for
+    NaN or inf values), labels without a scan or a calibration (mismatches), and on ``box_check_frames``
+    evenly spread labelled frames (0: none, < 0: all) that at least half the labelled boxes hold a scan
+    point. ``on_frame`` is called after each frame."""
     problems: list[Problem] = []
     frames = root.frames()
     scans = set(int(s) for s in numbered_names(root.base / "velodyne", 6, ".bin"))
@@ -383,7 +379,7 @@ def validate_object_root(
             except DftInputError as e:
                 problems.append(Problem("error", e.path, e.message, e.line))
         if f in scans:
-            _check_scan_size(root.velodyne_path(f), problems)
+            _check_scan(root.velodyne_path(f), problems)
         if on_frame is not None:
             on_frame(f)
     checked = with_points = 0

@@ -16,7 +16,9 @@ POINT_BYTES = 16
 def read_velodyne(path: str | Path) -> NDArray[np.float32]:
     """Memory-map a scan as a read-only (N, 4) float32 array (lidar frame: x y z reflectance).
 
-    A file whose size is not a multiple of 16 bytes raises :class:`DftInputError` naming it.
+    A file whose size is not a multiple of 16 bytes, or holding a NaN or infinite value, raises
+    :class:`DftInputError` naming it (the check reads the file once; its pages are then cached for the
+    caller).
     """
     path = Path(path)
     try:
@@ -27,7 +29,12 @@ def read_velodyne(path: str | Path) -> NDArray[np.float32]:
         raise DftInputError(path, f"size {size} bytes is not a multiple of {POINT_BYTES} (float32 x y z r)")
     if size == 0:
         return np.zeros((0, 4), dtype=np.float32)
-    return np.memmap(path, dtype=np.float32, mode="r", shape=(size // POINT_BYTES, 4))
+    points = np.memmap(path, dtype=np.float32, mode="r", shape=(size // POINT_BYTES, 4))
+    if not np.isfinite(points).all():
+        i = int(np.argmax(~np.isfinite(points).all(axis=1)))
+        xyzr = " ".join(f"{v:g}" for v in points[i].tolist())
+        raise DftInputError(path, f"point {i} of {len(points)} is not finite (x y z r = {xyzr})")
+    return points
 
 
 def write_velodyne(path: str | Path, points: NDArray[np.floating]) -> None:
