@@ -207,6 +207,21 @@ def test_tracking_labels_refuse_a_track_twice_in_a_frame(tmp_path: Path) -> None
     assert read_tracking_labels(p)["track_id"].tolist() == [-1, -1, -1]
 
 
+def test_results_number_tracks_per_type(tmp_path: Path) -> None:
+    """Per-class trackers (AB3DMOT) may give a Car and a Pedestrian the same id; ground truth may not."""
+    p = tmp_path / "0003.txt"
+    car = GOOD
+    ped = GOOD.replace("Car", "Pedestrian")
+    p.write_text(car.replace("\n", " 0.9\n") + ped.replace("\n", " 0.8\n"))
+    assert read_tracking_labels(p)["type"].tolist() == ["Car", "Pedestrian"]
+    p.write_text(car.replace("\n", " 0.9\n") * 2)
+    with pytest.raises(DftInputError, match="appears twice"):
+        read_tracking_labels(p)
+    p.write_text(car + ped)
+    with pytest.raises(DftInputError, match="appears twice"):
+        read_tracking_labels(p)
+
+
 @pytest.mark.parametrize("command", ["flow", "hardset", "gtdb"])
 def test_commands_refuse_a_track_twice_in_a_frame(root: Path, tmp_path: Path, command: str) -> None:
     path = _label_path(root)

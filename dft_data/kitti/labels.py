@@ -143,13 +143,18 @@ def _check_dimensions(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
 
 
 def _check_unique_tracks(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
-    """A track id (>= 0, DontCare rows aside) may appear at most once a frame; names the second line."""
-    tracked = df[(df["type"] != "DontCare") & (df["track_id"] >= 0)][["frame", "track_id"]]
+    """A track id (>= 0, DontCare rows aside) may appear at most once a frame; names the second line.
+
+    Ground truth (17 columns) numbers tracks across types, as KITTI does. Tracker results (18 columns) are
+    scored class by class, and per-class trackers such as AB3DMOT number each class on its own, so there
+    the rule holds within a type."""
+    keys = ["frame", "track_id"] + (["type"] if "score" in df.columns else [])
+    tracked = df[(df["type"] != "DontCare") & (df["track_id"] >= 0)][keys]
     dup = tracked.duplicated(keep="first").to_numpy()
     if dup.any():
         second = tracked.index[int(np.argmax(dup))]
         frame, track = int(df["frame"].iat[second]), int(df["track_id"].iat[second])
-        same = tracked[(tracked["frame"] == frame) & (tracked["track_id"] == track)]
+        same = tracked[(tracked[keys] == tracked.loc[second, keys]).all(axis=1)]
         raise DftInputError(
             path, f"track id {track} appears twice in frame {frame} (first on line {linenos[same.index[0]]})",
             linenos[second],
