@@ -7,10 +7,16 @@ import pytest
 
 from dft_bench.trackers.ab3dmot import (
     AB3DMOT,
-    ego_compensate,
+    NOMINAL_CAM_SE3_LIDAR,
+    AB3DMOTConfig,
+    ab3dmot_match,
+    camera_motion,
+    compensate_positions,
+    compensate_states,
     kalman_predict,
     kalman_update,
     orientation_correction,
+    within_range,
 )
 from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput, associate
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker, kabsch_yaw, transform_boxes_by_flow
@@ -116,7 +122,9 @@ def test_ab3dmot_learns_the_velocity() -> None:
     traj = _straight(30, 0.0, 0.0, 1.2, -0.5)
     trk = AB3DMOT()
     _run(trk, _scene([traj]))
-    np.testing.assert_allclose(trk.tracks.x[0, 7:9], [1.2, -0.5], atol=0.02)
+    np.testing.assert_allclose(trk.velocities()[0, :2], [1.2, -0.5], atol=0.02)
+    # the filter runs in the camera frame: velocity (1.2, -0.5, 0) lidar is (0.5, 0, 1.2) camera
+    np.testing.assert_allclose(trk.tracks.x[0, 7:10], [0.5, 0.0, 1.2], atol=0.02)
 
 
 @pytest.mark.parametrize("name", ["ab3dmot", "detflowtrack+oracle", "detflowtrack+icp"])
@@ -164,7 +172,23 @@ def test_missed_detection_inside_max_age(name: str) -> None:
     outs = _run(_trackers()[name], _scene([traj], dropped={(0, 10)}))
     ids = _ids_of_object(outs, traj)
     assert len(set(ids)) == 1
-    assert len(outs[10]) == 0  # nothing reported while unmatched
+    if name == "ab3dmot":
+        # AB3DMOT reports the coasting track (time_since_update < max_age) with its predicted box
+        assert len(outs[10]) == 1 and outs[10].track_ids[0] == ids[0]
+        np.testing.assert_allclose(outs[10].boxes[0], traj[10], atol=0.05)
+    else:
+        assert len(outs[10]) == 0  # nothing reported while unmatched
+
+
+def test_ab3dmot_updated_variant_reports_only_updated_tracks() -> None:
+    traj = _straight(20, 0.0, 0.0, 1.0, 0.0)
+    frames = _scene([traj], dropped={(0, 10)})
+    full = _run(AB3DMOT(), frames)
+    updated = _run(AB3DMOT(AB3DMOTConfig(report="updated")), frames)
+    assert len(updated[10]) == 0
+    for f in set(range(20)) - {10}:
+        np.testing.assert_array_equal(updated[f].boxes, full[f].boxes)
+        np.testing.assert_array_equal(updated[f].track_ids, full[f].track_ids)
 
 
 def test_ab3dmot_car_track_dies_after_max_age() -> None:
@@ -173,6 +197,9 @@ def test_ab3dmot_car_track_dies_after_max_age() -> None:
     outs = _run(AB3DMOT(), _scene([traj], dropped={(0, 10), (0, 11)}))
     ids = _ids_of_object(outs, traj)
     assert len(set(ids)) == 2
+    # reported while coasting at frame 10 (time_since_update 1), gone at 11; the new track (min_hits 3)
+    # is reported from its third hit, frame 14
+    assert [len(outs[f]) for f in range(9, 16)] == [1, 1, 0, 0, 0, 1, 1]
 
 
 def test_detflowtrack_bridges_two_misses_but_not_three() -> None:
@@ -203,14 +230,23 @@ def test_ab3dmot_heading_flip_does_not_spin_the_box() -> None:
         assert min(d, np.pi - d) < 0.05
     trk = AB3DMOT()
     _run(trk, _scene([traj], flipped={(0, 8)}))
-    np.testing.assert_allclose(trk.tracks.x[0, 7:9], [1.0, 0.3], atol=0.05)
+    np.testing.assert_allclose(trk.velocities()[0, :2], [1.0, 0.3], atol=0.05)
 
 
 def test_orientation_correction_hand_cases() -> None:
+    """AB3DMOT's rule, case by case: (0, 3.1) flips to -pi and then moves a turn up to pi (|3.1 + pi| >=
+    270 deg); (0, 1) stays; (3, -3) differ by 6 rad >= 270 deg, so the prediction moves a turn down;
+    (1, -2) flips to 1 + pi, brought into range."""
     pred = np.array([0.0, 0.0, 3.0, 1.0])
     det = np.array([3.1, 1.0, -3.0, -2.0])
-    expected = [wrap_angle(np.pi), 0.0, 3.0, wrap_angle(1.0 + np.pi)]
-    np.testing.assert_allclose(orientation_correction(pred, det), expected)
+    pre, obs = orientation_correction(pred, det)
+    np.testing.assert_allclose(pre, [np.pi, 0.0, 3.0 - 2 * np.pi, 1.0 + np.pi - 2 * np.pi])
+    np.testing.assert_array_equal(obs, det)
+    assert (np.abs(obs - pre) <= np.pi / 2 + 1e-12).all()
+    np.testing.assert_allclose(
+        within_range(np.array([np.pi, -np.pi, 3.5, -4.0, 7.0])),
+        [-np.pi, -np.pi, 3.5 - 2 * np.pi, -4.0 + 2 * np.pi, 7.0 - 2 * np.pi],
+    )
 
 
 def test_kalman_step_hand_computed() -> None:
@@ -229,20 +265,34 @@ def test_kalman_step_hand_computed() -> None:
     assert xu[0, 7] == pytest.approx(1.0 + k_v * 1.0)
 
 
-def test_ego_compensation_keeps_a_static_car_static() -> None:
-    """The ego drives 1 m/frame forward past a parked car: with ego motion the filter sees it static."""
-    trk = AB3DMOT()
+@pytest.mark.parametrize("ego", ["position", "state", "off"])
+def test_ego_compensation_keeps_a_static_car_static(ego: str) -> None:
+    """The ego drives 1 m/frame forward past a parked car: with ego motion (either mode) the filter sees
+    it static; without, it learns the apparent -1 m/frame."""
+    trk = AB3DMOT(AB3DMOTConfig(ego=ego))
     for f in range(10):
-        ego = SE3.from_yaw(0.0, [-1.0, 0.0, 0.0])
+        motion = SE3.from_yaw(0.0, [-1.0, 0.0, 0.0])
         dets = Detections(_box(20.0 - f, 5.0, 0.3)[None], [0.9], ["Car"])
-        trk.step(FrameInput(f, dets, None, ego if f else None))
-    np.testing.assert_allclose(trk.tracks.x[0, 7:10], 0.0, atol=1e-9)
+        trk.step(FrameInput(f, dets, None, motion if f else None))
+    expected = [-1.0, 0.0, 0.0] if ego == "off" else [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(trk.velocities()[0], expected, atol=0.05 if ego == "off" else 1e-9)
+
+
+def test_ego_compensation_hand_computed() -> None:
+    """A quarter turn of the ego about lidar +z, in the nominal camera frame: a state at camera (0, 0, 1)
+    (lidar (1, 0, 0)) heading +x lidar (ry = -pi/2) moving 1 m/frame forward ends at camera (-1, 0, 0)
+    with ry = -pi, moving along camera -x; position-only compensation moves the position alone."""
+    motion = camera_motion(NOMINAL_CAM_SE3_LIDAR, SE3.from_yaw(np.pi / 2, [0.0, 0.0, 0.0]))
     x = np.zeros((1, 10))
-    x[0, :4] = [1.0, 0.0, 0.0, 0.0]
-    x[0, 7] = 1.0
-    xe, pe = ego_compensate(x, np.eye(10)[None], SE3.from_yaw(np.pi / 2, [0.0, 0.0, 0.0]))
-    np.testing.assert_allclose(xe[0, [0, 1, 3, 7, 8]], [0.0, 1.0, np.pi / 2, 0.0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(pe[0], np.eye(10), atol=1e-12)
+    x[0, :7] = [0.0, 0.0, 1.0, -np.pi / 2, 4.0, 1.8, 1.6]
+    x[0, 7:10] = [0.0, 0.0, 1.0]
+    xs, ps = compensate_states(x, np.eye(10)[None], motion, np.pi / 2)
+    np.testing.assert_allclose(xs[0, :4], [-1.0, 0.0, 0.0, -np.pi], atol=1e-12)
+    np.testing.assert_allclose(xs[0, 7:10], [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ps[0], np.eye(10), atol=1e-12)
+    xp = compensate_positions(x, motion)
+    np.testing.assert_allclose(xp[0, :3], [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(xp[0, 3:], x[0, 3:])
 
 
 def test_kabsch_recovers_a_rigid_yaw_motion() -> None:
@@ -275,6 +325,36 @@ def test_associate_hungarian_and_greedy_differ_as_expected() -> None:
     assert gated.matches.tolist() == [[0, 1]]
 
 
+def test_ab3dmot_match_is_hungarian_over_all_pairs_then_thresholded() -> None:
+    """AB3DMOT maximises the total affinity over every pair, then undoes matches below the threshold:
+    here (0, 0) + (1, 1) (total 0.4) beats (0, 1) + (1, 0) (total 0.0, both admissible), and (1, 1) at
+    -0.5 < -0.2 is undone, so detection 1 starts a track although it could have matched track 0."""
+    aff = np.array([[0.9, 0.0], [0.0, -0.5]], dtype=np.float32)
+    pairs, unmatched = ab3dmot_match(aff, -0.2, "hungarian")
+    assert pairs.tolist() == [[0, 0]] and unmatched.tolist() == [1]
+    h = associate(aff.T.astype(np.float64), -0.2, "hungarian")  # the count-first rule keeps both
+    assert len(h.matches) == 2
+    # birth order: detections never assigned first (ascending), then the undone ones in match order
+    pairs, unmatched = ab3dmot_match(np.array([[-0.5], [-0.9]], dtype=np.float32), -0.2, "hungarian")
+    assert len(pairs) == 0 and unmatched.tolist() == [1, 0]
+    # the kept affinity is non-strict (>=): a distance of exactly the threshold matches
+    pairs, _ = ab3dmot_match(np.array([[-2.0]], dtype=np.float32), -2.0, "hungarian")
+    assert pairs.tolist() == [[0, 0]]
+
+
+def test_ab3dmot_match_greedy_order_and_ties() -> None:
+    """Greedy: decreasing affinity, ties by lower detection then lower track (det-major order)."""
+    aff = np.array([[0.9, 0.8], [0.85, 0.1]], dtype=np.float32)
+    pairs, unmatched = ab3dmot_match(aff, 0.2, "greedy")
+    assert pairs.tolist() == [[0, 0]] and unmatched.tolist() == [1]
+    pairs, unmatched = ab3dmot_match(np.full((2, 2), 0.5, dtype=np.float32), -0.4, "greedy")
+    assert pairs.tolist() == [[0, 0], [1, 1]] and len(unmatched) == 0
+    # undone greedy matches join the births after the never-assigned detections
+    aff = np.array([[-0.6], [-0.5], [-0.9]], dtype=np.float32)
+    pairs, unmatched = ab3dmot_match(aff, -0.4, "greedy")
+    assert len(pairs) == 0 and unmatched.tolist() == [0, 2, 1]
+
+
 def test_ab3dmot_cyclist_associates_by_centre_distance() -> None:
     """Cyclists match by centre distance < 2 m: after 6 still frames a 1.8 m jump keeps the id, 2.3 m does
     not (the boxes no longer overlap either way, so IoU-based association would lose both)."""
@@ -291,3 +371,29 @@ def test_ab3dmot_cyclist_associates_by_centre_distance() -> None:
 
     assert len(ids_after_jump(1.8)) == 1
     assert len(ids_after_jump(2.3)) == 2
+
+
+def test_ab3dmot_keeps_negative_scores_unless_told() -> None:
+    """AB3DMOT filters no detection (PointRCNN's scores are logits, often < 0); min_score is opt-in."""
+    frames = [FrameInput(f, Detections(_box(float(f), 0.0, 0.0)[None], [-0.7], ["Car"])) for f in range(5)]
+    assert all(len(o) == 1 and o.scores[0] == -0.7 for o in _run(AB3DMOT(), frames))
+    assert all(len(o) == 0 for o in _run(AB3DMOT(AB3DMOTConfig(min_score=0.0)), frames))
+
+
+def test_ab3dmot_writes_the_detection_image_box_and_alpha_and_reports_newest_first() -> None:
+    """AB3DMOT's ``info``: the image box, alpha and score written are the last matched detection's, also
+    while the track coasts; within a class the newest track comes first."""
+    def dets(f: int) -> Detections:
+        boxes = np.stack([_box(float(f), 0.0, 0.0), _box(float(f), 8.0, 0.0)])
+        return Detections(boxes, [0.9, 0.8], ["Car", "Car"], [[f, 1, 2, 3], [f, 5, 6, 7]], [0.1 * f, -0.2])
+
+    frames = [FrameInput(f, dets(f)) for f in range(4)]
+    frames.append(FrameInput(4, dets(4).select(np.array([False, True]))))
+    outs = _run(AB3DMOT(), frames)
+    assert outs[0].track_ids.tolist() == [2, 1]  # ids from 1, newest first
+    np.testing.assert_array_equal(outs[3].boxes_2d, [[3, 5, 6, 7], [3, 1, 2, 3]])
+    # frame 4: track 1 coasts and keeps frame 3's image box, alpha and score
+    assert outs[4].track_ids.tolist() == [2, 1]
+    np.testing.assert_array_equal(outs[4].boxes_2d, [[4, 5, 6, 7], [3, 1, 2, 3]])
+    np.testing.assert_allclose(outs[4].alpha, [-0.2, 0.3])
+    np.testing.assert_allclose(outs[4].scores, [0.8, 0.9])

@@ -30,7 +30,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[TrackingRoot, Path]
     return root, base
 
 
-@pytest.mark.parametrize("key", KEYS)
+@pytest.mark.parametrize("key", [*KEYS, "ab3dmot@updated"])
 def test_perfect_detections_give_one_id_per_object(world: tuple[TrackingRoot, Path], key: str) -> None:
     root, base = world
     summary = run_tracker(root, base / "dets", base / "out", parse_tracker_key(key), ["0000"])
@@ -42,6 +42,11 @@ def test_perfect_detections_give_one_id_per_object(world: tuple[TrackingRoot, Pa
     gt = gt[gt["type"].isin(["Car", "Pedestrian", "Cyclist"])]
     n_objects = sum(o[0] in ("Car", "Pedestrian", "Cyclist") for o in OBJECTS)
     assert out["track_id"].nunique() == n_objects
+    # AB3DMOT reports coasting tracks: the cyclist, unlabelled in the last frame, is written there once more
+    coasting = (out["type"] == "Cyclist") & (out["frame"] == FRAMES - 1)
+    assert coasting.sum() == (1 if key == "ab3dmot" else 0)
+    if key == "ab3dmot":
+        out = out[~coasting]
     # every output row sits on its object's label (camera frame bottom centre within 0.3 m)
     for _, row in out.iterrows():
         same = gt[(gt["frame"] == row["frame"]) & (gt["type"] == row["type"])]
@@ -94,8 +99,11 @@ def test_missing_scan_is_bridged(world: tuple[TrackingRoot, Path], tmp_path: Pat
 def test_specs_and_bad_input(world: tuple[TrackingRoot, Path], tmp_path: Path) -> None:
     root, base = world
     assert parse_tracker_key("detflowtrack+icp") == TrackerSpec("detflowtrack", "icp")
-    assert TrackerSpec("ab3dmot").key == "ab3dmot"
-    for bad in (("ab3dmot", "icp"), ("detflowtrack", None), ("kalman", None), ("translation", "magic")):
+    assert TrackerSpec("ab3dmot").key == "ab3dmot" and TrackerSpec("ab3dmot").min_score is None
+    assert parse_tracker_key("ab3dmot@updated", 0.5) == TrackerSpec("ab3dmot", None, 0.5, "updated")
+    assert parse_tracker_key("ab3dmot@updated").key == "ab3dmot@updated"
+    for bad in (("ab3dmot", "icp"), ("detflowtrack", None), ("kalman", None), ("translation", "magic"),
+                ("ab3dmot", None, None, "coasting"), ("translation", "icp", None, "updated")):
         with pytest.raises(ValueError):
             TrackerSpec(*bad)
     with pytest.raises(DftInputError, match="missing"):
@@ -122,8 +130,29 @@ def test_cli_track_and_simdets(world: tuple[TrackingRoot, Path], tmp_path: Path)
     r = runner.invoke(app, ["track", str(root.path), sim, str(tmp_path / "o3"), "--tracker=x"])
     assert r.exit_code == 2 and "unknown tracker" in r.output
     assert not (tmp_path / "o3").exists()
+    r = runner.invoke(app, ["track", str(root.path), sim, str(tmp_path / "o5"), "--tracker", "detflowtrack"])
+    assert r.exit_code == 2 and "needs a flow source (oracle, icp, model)" in r.output
+    r = runner.invoke(app, ["track", str(root.path), sim, str(tmp_path / "o6"), "--report", "updated",
+                            "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "o6" / "ab3dmot@updated" / "data" / "0000.txt").is_file()
+    r = runner.invoke(app, ["track", str(root.path), sim, str(tmp_path / "o7"), "--tracker", "translation",
+                            "--flow", "oracle", "--report", "updated"])
+    assert r.exit_code == 2 and "--report is an ab3dmot option" in r.output
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "0000.txt").write_text("0 -1 Car 0 0 0.1 10 10 50 50 1.5 1.6 3.9 1.0 1.5 20.0 0.1 oops\n")
     r = runner.invoke(app, ["track", str(root.path), str(bad), str(tmp_path / "o4"), "--no-progress"])
     assert r.exit_code == 2 and "0000.txt:1" in r.output
+
+
+def test_cli_track_refuses_flow_trackers_without_scans(shared_data: Path, tmp_path: Path) -> None:
+    """The label-only real root has no velodyne: a flow tracker would score nothing meaningful there."""
+    runner = CliRunner()
+    root, dets = shared_data / "kitti_tracking", shared_data / "detections" / "pointrcnn"
+    for tracker in ("translation", "detflowtrack"):
+        r = runner.invoke(app, ["track", str(root), str(dets), str(tmp_path / "o"), "--tracker", tracker,
+                                "--flow", "oracle", "--seqs", "12"])
+        assert r.exit_code == 2 and "no scans" in r.output and "sequence 0012" in r.output
+        assert len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()

@@ -55,20 +55,24 @@ def read_detection_file(path: str | Path) -> pd.DataFrame:
 
 
 def detections_by_frame(df: pd.DataFrame, calib: Calib) -> dict[int, Detections]:
-    """Per-frame lidar detections (boxes (M, 7), scores, classes) of label rows with scores."""
+    """Per-frame lidar detections (boxes (M, 7), scores, classes, the image boxes and alpha of the file)
+    of label rows with scores."""
     if len(df) == 0:
         return {}
     boxes = labels_to_lidar_boxes(df, calib)
     frames = df["frame"].to_numpy(np.int64)
     scores = df["score"].to_numpy(np.float64)
     classes = df["type"].to_numpy(np.str_)
+    boxes_2d = df[["x1", "y1", "x2", "y2"]].to_numpy(np.float64)
+    alpha = df["alpha"].to_numpy(np.float64)
     order = np.argsort(frames, kind="stable")
     uniq, starts = np.unique(frames[order], return_index=True)
     ends = np.append(starts[1:], len(order))
-    return {
-        int(f): Detections(boxes[order[a:b]], scores[order[a:b]], classes[order[a:b]])
-        for f, a, b in zip(uniq, starts, ends, strict=True)
-    }
+    out = {}
+    for f, a, b in zip(uniq, starts, ends, strict=True):
+        o = order[a:b]
+        out[int(f)] = Detections(boxes[o], scores[o], classes[o], boxes_2d[o], alpha[o])
+    return out
 
 
 _CLASS_FOLDER = re.compile(r"^(?P<detector>.+)_(?P<cls>Car|Pedestrian|Cyclist)_(?P<split>[^_]+)$")

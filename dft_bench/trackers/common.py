@@ -18,11 +18,14 @@ TRACKED_CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 @dataclass(frozen=True)
 class Detections:
-    """Detections of one frame: boxes (M, 7) lidar frame, scores (M,), classes (M,) str."""
+    """Detections of one frame: boxes (M, 7) lidar frame, scores (M,), classes (M,) str, and optionally
+    what the detection file says about the image: boxes_2d (M, 4) ``x1 y1 x2 y2`` (px) and alpha (M,)."""
 
     boxes: NDArray[np.float64]
     scores: NDArray[np.float64]
     classes: NDArray[np.str_]
+    boxes_2d: NDArray[np.float64] | None = None
+    alpha: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         b = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 7)
@@ -33,6 +36,7 @@ class Detections:
         object.__setattr__(self, "boxes", b)
         object.__setattr__(self, "scores", s)
         object.__setattr__(self, "classes", c)
+        _set_image_fields(self, len(b))
 
     @staticmethod
     def empty() -> Detections:
@@ -42,7 +46,27 @@ class Detections:
         return len(self.boxes)
 
     def select(self, mask: NDArray[np.bool_] | NDArray[np.intp]) -> Detections:
-        return Detections(self.boxes[mask], self.scores[mask], self.classes[mask])
+        return Detections(
+            self.boxes[mask],
+            self.scores[mask],
+            self.classes[mask],
+            None if self.boxes_2d is None else self.boxes_2d[mask],
+            None if self.alpha is None else self.alpha[mask],
+        )
+
+
+def _set_image_fields(obj: Detections | TrackOutput, m: int) -> None:
+    """Validate the optional ``boxes_2d`` (m, 4) and ``alpha`` (m,) of a frozen dataclass in place."""
+    if obj.boxes_2d is not None:
+        b2 = np.asarray(obj.boxes_2d, dtype=np.float64).reshape(-1, 4)
+        if len(b2) != m:
+            raise ValueError(f"expected {m} image boxes, got {len(b2)}")
+        object.__setattr__(obj, "boxes_2d", b2)
+    if obj.alpha is not None:
+        a = np.asarray(obj.alpha, dtype=np.float64).reshape(-1)
+        if len(a) != m:
+            raise ValueError(f"expected {m} alpha values, got {len(a)}")
+        object.__setattr__(obj, "alpha", a)
 
 
 @dataclass(frozen=True)
@@ -70,12 +94,19 @@ class FrameInput:
 
 @dataclass(frozen=True)
 class TrackOutput:
-    """Tracks reported at one frame: boxes (K, 7) lidar frame, track_ids (K,), classes (K,), scores (K,)."""
+    """Tracks reported at one frame: boxes (K, 7) lidar frame, track_ids (K,), classes (K,), scores (K,);
+    optionally the image box (K, 4) and alpha (K,) to write instead of those of the 3D box (NaN: use the
+    3D box's)."""
 
     boxes: NDArray[np.float64]
     track_ids: NDArray[np.int64]
     classes: NDArray[np.str_]
     scores: NDArray[np.float64]
+    boxes_2d: NDArray[np.float64] | None = None
+    alpha: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        _set_image_fields(self, len(self.boxes))
 
     def __len__(self) -> int:
         return len(self.boxes)

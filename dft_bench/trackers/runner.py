@@ -8,12 +8,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NoReturn, Protocol
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
-from dft_bench.detections.sources import load_sequence_detections
+from dft_bench.detections.sources import load_sequence_detections, sequence_detection_paths
 from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTConfig
 from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker
@@ -21,11 +22,14 @@ from dft_bench.trackers.flow_sources import FLOW_SOURCES, FlowSource, make_flow_
 from dft_bench.trackers.flow_tracker import FlowTrackerConfig
 from dft_bench.trackers.translation import TranslationTracker
 from dft_data.errors import DftInputError
-from dft_data.kitti import TrackingRoot, ego_motion, labels_to_lidar_boxes, lidar_boxes_to_labels
+from dft_data.kitti import Calib, TrackingRoot, ego_motion, labels_to_lidar_boxes, lidar_boxes_to_labels
 from dft_data.kitti.labels import write_tracking_labels
 
 TRACKERS = ("ab3dmot", "translation", "detflowtrack")
 FLOW_TRACKERS = ("translation", "detflowtrack")
+#: Variants a tracker key may name after ``@``: ``ab3dmot@updated`` reports only the tracks updated this
+#: frame (AB3DMOT itself also reports the coasting ones).
+VARIANTS = {"ab3dmot": ("updated",)}
 
 
 class Tracker(Protocol):
@@ -36,11 +40,18 @@ class Tracker(Protocol):
 
 @dataclass(frozen=True)
 class TrackerSpec:
-    """A tracker by name, its flow source (flow-based trackers only) and the detection score threshold."""
+    """A tracker by name, its flow source (flow-based trackers only), the detection score threshold and a
+    variant (:data:`VARIANTS`).
+
+    min_score None: the tracker's own default, which is no threshold for ``ab3dmot`` (AB3DMOT keeps every
+    detection, PointRCNN's negative scores included) and ``FlowTrackerConfig.min_score`` (0) for the flow
+    trackers.
+    """
 
     name: str
     flow: str | None = None
-    min_score: float = 0.0
+    min_score: float | None = None
+    variant: str | None = None
 
     def __post_init__(self) -> None:
         if self.name not in TRACKERS:
@@ -49,28 +60,41 @@ class TrackerSpec:
             raise ValueError(f"tracker {self.name} needs a flow source ({', '.join(FLOW_SOURCES)})")
         if self.name not in FLOW_TRACKERS and self.flow is not None:
             raise ValueError(f"tracker {self.name} takes no flow source")
+        allowed = VARIANTS.get(self.name, ())
+        if self.variant is not None and self.variant not in allowed:
+            known = f"variants: {', '.join(allowed)}" if allowed else "no variants"
+            raise ValueError(f"tracker {self.name} has no variant {self.variant!r} ({known})")
 
     @property
     def key(self) -> str:
-        """The results key: ``ab3dmot`` or ``<tracker>+<flow>`` (SPEC)."""
-        return self.name if self.flow is None else f"{self.name}+{self.flow}"
+        """The results key (SPEC): ``ab3dmot``, ``<tracker>+<flow>``, plus ``@<variant>`` for a variant."""
+        key = self.name if self.flow is None else f"{self.name}+{self.flow}"
+        return key if self.variant is None else f"{key}@{self.variant}"
 
 
-def make_tracker(spec: TrackerSpec, flow_source: FlowSource | None = None) -> Tracker:
-    """A fresh tracker for one sequence (``flow_source`` overrides the one named in the spec)."""
+def make_tracker(
+    spec: TrackerSpec,
+    flow_source: FlowSource | None = None,
+    cam_SE3_lidar: NDArray[np.float64] | None = None,
+) -> Tracker:
+    """A fresh tracker for one sequence (``flow_source`` overrides the one named in the spec);
+    ``cam_SE3_lidar`` (4, 4) is the sequence's calibration, the frame AB3DMOT filters in."""
     if spec.name == "ab3dmot":
-        return AB3DMOT(AB3DMOTConfig(min_score=spec.min_score))
+        report = "updated" if spec.variant == "updated" else "all"
+        return AB3DMOT(AB3DMOTConfig(min_score=spec.min_score, report=report), cam_SE3_lidar)
     source = flow_source or make_flow_source(str(spec.flow))
-    cfg = FlowTrackerConfig(min_score=spec.min_score)
+    cfg = FlowTrackerConfig() if spec.min_score is None else FlowTrackerConfig(min_score=spec.min_score)
     if spec.name == "translation":
         return TranslationTracker(source, cfg)
     return DetFlowTrackTracker(source, cfg)
 
 
-def parse_tracker_key(key: str, min_score: float = 0.0) -> TrackerSpec:
-    """``detflowtrack+icp`` -> TrackerSpec("detflowtrack", "icp")."""
-    name, _, flow = key.partition("+")
-    return TrackerSpec(name, flow or None, min_score)
+def parse_tracker_key(key: str, min_score: float | None = None) -> TrackerSpec:
+    """``detflowtrack+icp`` -> TrackerSpec("detflowtrack", "icp"); ``ab3dmot@updated`` ->
+    TrackerSpec("ab3dmot", variant="updated")."""
+    base, _, variant = key.partition("@")
+    name, _, flow = base.partition("+")
+    return TrackerSpec(name, flow or None, min_score, variant or None)
 
 
 @dataclass(frozen=True)
@@ -144,11 +168,7 @@ def track_sequence(
         out = tracker.step(fin)
         seconds += time.perf_counter() - t0
         if len(out):
-            parts.append(
-                lidar_boxes_to_labels(
-                    out.boxes, calib, out.classes, track_ids=out.track_ids, frames=frame, scores=out.scores
-                )
-            )
+            parts.append(output_rows(out, calib, frame))
         if on_frame is not None:
             on_frame()
     rows = (
@@ -157,6 +177,39 @@ def track_sequence(
         else lidar_boxes_to_labels(np.zeros((0, 7)), calib, [], scores=np.zeros(0))
     )
     return SequenceRun(rows, n, seconds)
+
+
+def output_rows(out: TrackOutput, calib: Calib, frame: int) -> pd.DataFrame:
+    """KITTI result rows of one frame's tracks: the 3D box in the camera frame, and the tracker's own image
+    box and alpha where it gives them (AB3DMOT: the last matched detection's), else the 3D box's."""
+    rows = lidar_boxes_to_labels(
+        out.boxes, calib, out.classes, track_ids=out.track_ids, frames=frame, scores=out.scores
+    )
+    if out.boxes_2d is not None:
+        given = np.isfinite(out.boxes_2d).all(axis=1)
+        rows.loc[given, ["x1", "y1", "x2", "y2"]] = out.boxes_2d[given]
+    if out.alpha is not None:
+        given = np.isfinite(out.alpha)
+        rows.loc[given, "alpha"] = out.alpha[given]
+    return rows
+
+
+def refuse_frames_outside(dets_dir: str | Path, seq: str, num_frames: int) -> NoReturn:
+    """Raise DftInputError for the first detection line of ``seq`` at a frame outside
+    ``0 .. num_frames - 1`` (file and line), for detections known to have one."""
+    paths = [p for p in sequence_detection_paths(dets_dir, seq) if p.is_file()]
+    frames = f"sequence {seq} has frames 0-{num_frames - 1}"
+    for path in paths:
+        with open(path, encoding="utf-8") as fh:
+            for k, line in enumerate(fh, start=1):
+                first = line.replace(",", " ").split(maxsplit=1)
+                try:
+                    frame = int(float(first[0])) if first else 0
+                except ValueError:
+                    continue
+                if not 0 <= frame < num_frames:
+                    raise DftInputError(path, f"detection at frame {frame}, but {frames}", k)
+    raise DftInputError(paths[0], f"detections outside the sequence's frames: {frames}")
 
 
 @dataclass(frozen=True)
@@ -199,10 +252,15 @@ def run_tracker(
             raise DftInputError(root.calib_path(seq), "calibration missing")
         if needs_gt and not root.has_labels(seq):
             raise DftInputError(root.label_path(seq), "the oracle flow source needs the ground-truth labels")
-        dets = load_sequence_detections(dets_dir, seq, root.calib(seq))
+        calib = root.calib(seq)
+        dets = load_sequence_detections(dets_dir, seq, calib)
+        if dets and not 0 <= min(dets) <= max(dets) < root.num_frames(seq):
+            refuse_frames_outside(dets_dir, seq, root.num_frames(seq))
+        cam = calib.cam_SE3_lidar
         if k == 0 and warm_up > 0:
-            track_sequence(root, seq, dets, make_tracker(spec, source), needs_points, needs_gt, None, warm_up)
-        tracker = make_tracker(spec, source)
+            warm = make_tracker(spec, source, cam)
+            track_sequence(root, seq, dets, warm, needs_points, needs_gt, None, warm_up)
+        tracker = make_tracker(spec, source, cam)
 
         def advance() -> None:
             if progress is not None:
