@@ -8,6 +8,7 @@ from typing import Annotated
 import pandas as pd
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences, refuse_inside_inputs
 from rich.table import Table
 
 from dft_data.atomic import write_text
@@ -19,7 +20,7 @@ from dft_data.flow.pipeline import FlowConfig, read_manifest, run_flow
 from dft_data.flow.plots import plot_error_vs_yaw, plot_pair_bev
 from dft_data.flow.ply import write_pair_ply
 from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import normalise_sequence, resolve_sequences
+from dft_data.kitti.splits import normalise_sequence
 
 
 def _config(method: str, classes: str | None, box_margin: float, stride: int, clearance: float) -> FlowConfig:
@@ -36,8 +37,9 @@ def _config(method: str, classes: str | None, box_margin: float, stride: int, cl
 def flow(
     root: Annotated[Path, typer.Argument(help="KITTI tracking root: scans, labels (oxts for ego motion).")],
     out: Annotated[Path, typer.Argument(help="Output folder: OUT/SSSS/FFFFFF.npz and OUT/manifest.json.")],
-    split: Annotated[str | None, typer.Option(help="Named split (default: all sequences of ROOT).")] = None,
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '1,16' (overrides --split).")] = None,
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     method: Annotated[
         str, typer.Option(help="transformation (the paper's) or translation (PointTrackNet's).")
     ] = "transformation",
@@ -57,11 +59,15 @@ def flow(
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
-    """Scene-flow labels of every frame pair from the tracklets (resumable; same bytes on any workers)."""
+    """Scene-flow labels of every frame pair from the tracklets (resumable; same bytes on any workers).
+
+    Without --split / --seqs / --seqmap: every sequence of ROOT.
+    """
     with input_errors():
         config = _config(method, classes, box_margin, stride, ground_clearance)
+        refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         tr = TrackingRoot(root)
-        sequences = resolve_sequences(split, seqs, available=tr.sequences())
+        sequences = choose_sequences(tr, split, seqs, seqmap)
         manifest = run_flow(tr, out, sequences, config, workers=workers, scheduler=scheduler,
                             progress=progress)
     table = Table(title=f"flow labels {out} ({config.method}, margin {config.box_margin} m, stride {stride})")
@@ -90,11 +96,10 @@ def _table(df: pd.DataFrame, title: str) -> Table:
 
 
 def _write_check(result: CheckResult, out: Path) -> list[Path]:
-    paths = [out / "flow_check_metrics.csv", out / "flow_check_objects.csv", out / "flow_check_yaw.png"]
+    paths = [out / "flow_check_metrics.csv", out / "flow_check_objects.csv"]
     write_text(paths[0], result.metrics.to_csv(index=False, float_format="%.6g"))
     write_text(paths[1], result.objects.to_csv(index=False, float_format="%.6g"))
-    plot_error_vs_yaw(result, paths[2])
-    return paths
+    return paths + plot_error_vs_yaw(result, out / "flow_check_yaw")
 
 
 def flow_check(
@@ -103,21 +108,33 @@ def flow_check(
     compare: Annotated[
         bool, typer.Option(help="Also check the other method, computed with the same options.")
     ] = False,
-    seqs: Annotated[str | None, typer.Option(help="Only these sequences, e.g. '0,1'.")] = None,
-    out: Annotated[
-        Path | None, typer.Option(help="Folder for the CSVs and the PNG (default FLOW_DIR/check).")
-    ] = None,
-    plots: Annotated[Path | None, typer.Option(help="Also write BEV PNGs of the first pairs here.")] = None,
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Folder for flow_check_{metrics,objects}.csv and flow_check_yaw.{pdf,png} (default: print the "
+        "tables only, write nothing); not inside ROOT or a FLOW_DIR.",
+    )] = None,
+    plots: Annotated[Path | None, typer.Option(
+        help="Also write BEV figures (PDF + PNG) of the first pairs here; not inside ROOT or a FLOW_DIR.",
+    )] = None,
     plot_pairs: Annotated[int, typer.Option(min=1, help="How many pairs --plots draws.")] = 3,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Label quality: EPE3D / AccStrict / AccRelax / outliers against simulator truth (sim_flow), and per
-    object the nearest-neighbour residual of p + flow against frame t's in-box points; CSV and PNG."""
+    object the nearest-neighbour residual of p + flow against frame t's in-box points, as tables; with
+    --out also as CSVs and a figure. Without --split / --seqs / --seqmap: every sequence in the FLOW_DIRs."""
     with input_errors():
+        names = ["FLOW_DIR"] if len(flow_dirs) == 1 else [f"FLOW_DIR {i + 1}" for i in range(len(flow_dirs))]
+        inputs = {"ROOT": root, **dict(zip(names, flow_dirs, strict=True))}
+        for option, folder in (("--out", out), ("--plots", plots)):
+            if folder is not None:
+                refuse_inside_inputs(folder, inputs, option)
         tr = TrackingRoot(root)
-        sequences = None if seqs is None else resolve_sequences(None, seqs)
+        chosen = split is not None or seqs is not None or seqmap is not None
+        sequences = choose_sequences(tr, split, seqs, seqmap) if chosen else None
         result = check_flow(tr, flow_dirs, compare=compare, sequences=sequences, progress=progress)
-        paths = _write_check(result, out if out is not None else flow_dirs[0] / "check")
+        paths = _write_check(result, out) if out is not None else []
         if plots is not None:
             paths += _plot_first_pairs(tr, flow_dirs[0], plots, plot_pairs)
     if result.has_truth:
@@ -127,6 +144,8 @@ def flow_check(
     console.print(_table(summarise_objects(result.objects), "per object: NN residual of p + flow to frame t"))
     for p in paths:
         console.print(f"wrote {p}")
+    if out is None:
+        console.print("no files written: --out DIR writes the CSVs and the error-vs-yaw figure")
 
 
 def _plot_first_pairs(root: TrackingRoot, flow_dir: Path, out: Path, count: int) -> list[Path]:
@@ -136,9 +155,8 @@ def _plot_first_pairs(root: TrackingRoot, flow_dir: Path, out: Path, count: int)
     for npz in sorted(flow_dir.glob("[0-9]" * 4 + "/" + "[0-9]" * 6 + ".npz"))[:count]:
         seq, frame = npz.parent.name, int(npz.stem)
         pair = load_pair(root, seq, frame, flow_dir=flow_dir, stride=stride)
-        path = out / f"{seq}_{frame:06d}_bev.png"
-        plot_pair_bev(pair, path, title=f"{flow_dir.name}: sequence {seq} frames {frame} -> {frame + stride}")
-        written.append(path)
+        title = f"{flow_dir.name}: sequence {seq} frames {frame} -> {frame + stride}"
+        written += plot_pair_bev(pair, out / f"{seq}_{frame:06d}_bev", title=title)
     return written
 
 
@@ -146,26 +164,33 @@ def flow_show(
     root: Annotated[Path, typer.Argument(help="KITTI tracking root.")],
     seq: Annotated[str, typer.Argument(help="Sequence, e.g. 0 or 0016.")],
     frame: Annotated[int, typer.Argument(help="Frame t-1 of the pair.")],
-    out: Annotated[Path, typer.Option(help="Folder for SSSS_FFFFFF_bev.png and SSSS_FFFFFF.ply.")] = Path(),
+    out: Annotated[Path, typer.Option(
+        help="Folder for SSSS_FFFFFF_bev.pdf / .png and SSSS_FFFFFF.ply (required; not inside ROOT or "
+        "--flow-dir).",
+    )],
     flow_dir: Annotated[Path | None, typer.Option(help="Read the labels from this `dft flow` OUT.")] = None,
     method: Annotated[str, typer.Option(help="Without --flow-dir: transformation or translation.")] = (
         "transformation"
     ),
     stride: Annotated[int, typer.Option(min=1, help="Pair (t-K, t).")] = 1,
     extent: Annotated[
-        float | None, typer.Option(help="Half width of the BEV picture (m; default: the boxes + 5 m).")
+        float | None, typer.Option(help="Half width of the whole view (m; default: boxes + 5 m, <= 40 m).")
     ] = None,
 ) -> None:
-    """A BEV PNG of a pair with flow arrows coloured by object, and a PLY coloured by flow magnitude."""
+    """A BEV figure of a pair (PDF + PNG: flow coloured by object type, a zoom on the busiest moving object)
+    and a PLY coloured by flow magnitude."""
     with input_errors():
         if method not in METHODS:
             raise DftInputError("--method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+        refuse_inside_inputs(out, {"ROOT": root, "--flow-dir": flow_dir})
         s = normalise_sequence(seq)
         pair = load_pair(root, s, frame, flow_dir=flow_dir, stride=stride, method=method)  # type: ignore[arg-type]
-        png, ply = out / f"{s}_{frame:06d}_bev.png", out / f"{s}_{frame:06d}.ply"
-        plot_pair_bev(pair, png, extent_m=extent, title=f"sequence {s} frames {frame} -> {frame + stride}")
+        ply = out / f"{s}_{frame:06d}.ply"
+        paths = plot_pair_bev(pair, out / f"{s}_{frame:06d}_bev", extent_m=extent,
+                              title=f"sequence {s} frames {frame} -> {frame + stride}")
         write_pair_ply(ply, pair)
-    console.print(f"wrote {png}\nwrote {ply}")
+    for p in [*paths, ply]:
+        console.print(f"wrote {p}")
 
 
 def register(app: typer.Typer) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +25,37 @@ from dft_data.flow.pairs import load_pair
 from dft_data.flow.pipeline import FlowConfig, run_flow
 from dft_data.flow.plots import plot_error_vs_yaw, plot_pair_bev
 from dft_data.flow.ply import PLY_DTYPE, pair_vertices, read_ply, write_pair_ply
+from dft_data.plotting import DPI, save_figure
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def png_info(path: Path) -> tuple[int, int, float]:
+    """Width and height (pixels) and the resolution (dpi, from the pHYs chunk) of a PNG, read by hand."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    pos, width, height, dpi = 8, 0, 0, 0.0
+    while pos < len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            width, height = struct.unpack(">II", body[:8])
+        elif kind == b"pHYs":
+            x_per_m, y_per_m, unit = struct.unpack(">IIB", body)
+            assert unit == 1 and x_per_m == y_per_m  # pixels per metre, square pixels
+            dpi = x_per_m * 0.0254
+        pos += 12 + length
+    return width, height, dpi
+
+
+def assert_figure(paths: list[Path], base: Path, size_in: tuple[float, float] | None = None) -> None:
+    """``paths`` are BASE.pdf and BASE.png, a real PDF and a PNG of DPI (and of ``size_in`` inches)."""
+    assert paths == [base.parent / f"{base.name}.pdf", base.parent / f"{base.name}.png"]
+    assert paths[0].read_bytes()[:5] == b"%PDF-"
+    width, height, dpi = png_info(paths[1])
+    assert DPI >= 200 and round(dpi) == DPI
+    if size_in is not None:
+        assert (width, height) == (round(size_in[0] * DPI), round(size_in[1] * DPI))
 
 
 def test_metrics_hand_computed() -> None:
@@ -102,11 +133,17 @@ def test_compare_without_truth_computes_the_other_method(labelled: Path, tmp_pat
 
 def test_plots_and_ply(labelled: Path, tmp_path: Path) -> None:
     res = check_flow(labelled / "root", [labelled / "tf", labelled / "tr"], progress=False)
-    plot_error_vs_yaw(res, tmp_path / "yaw.png")
+    assert_figure(plot_error_vs_yaw(res, tmp_path / "yaw"), tmp_path / "yaw", (12.5, 5.2))  # EPE + residual
+    no_truth = dataclasses.replace(res, has_truth=False, metrics=res.metrics.iloc[:0])
+    assert_figure(plot_error_vs_yaw(no_truth, tmp_path / "yaw1"), tmp_path / "yaw1", (6.5, 5.2))  # one panel
+    empty = dataclasses.replace(res, objects=res.objects.iloc[:0])
+    assert plot_error_vs_yaw(empty, tmp_path / "none") == [] and not list(tmp_path.glob("none*"))
     pair = load_pair(labelled / "root", "0000", 1, flow_dir=labelled / "tf")
-    plot_pair_bev(pair, tmp_path / "bev.png")
-    for name in ("yaw.png", "bev.png"):
-        assert (tmp_path / name).read_bytes()[:8] == PNG_MAGIC
+    # moving objects: the whole view and a zoom; a suffix on the path is dropped
+    assert_figure(plot_pair_bev(pair, tmp_path / "bev.png"), tmp_path / "bev", (13.0, 7.6))
+    still = dataclasses.replace(pair, flow=(pair.points1[:, :3] @ pair.lidar_t_SE3_lidar_tm1[:3, :3].T
+                                            + pair.lidar_t_SE3_lidar_tm1[:3, 3] - pair.points1[:, :3]))
+    assert_figure(plot_pair_bev(still, tmp_path / "still"), tmp_path / "still", (7.5, 7.6))  # no zoom panel
     write_pair_ply(tmp_path / "pair.ply", pair)
     back = read_ply(tmp_path / "pair.ply")
     np.testing.assert_array_equal(back, pair_vertices(pair))
@@ -135,7 +172,22 @@ def _app() -> typer.Typer:
     return app
 
 
-def test_cli_flow_check_show_and_bad_input(labelled: Path, tmp_path: Path) -> None:
+def test_save_figure_is_stable(tmp_path: Path) -> None:
+    from dft_data.plotting import new_figure, style
+
+    with style():
+        fig = new_figure(3, 2)
+        fig.subplots().plot([0, 1], [1, 0])
+    a = save_figure(fig, tmp_path / "a" / "fig")
+    b = save_figure(fig, tmp_path / "b" / "fig.pdf")
+    assert [p.name for p in a] == [p.name for p in b] == ["fig.pdf", "fig.png"]
+    assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]  # no creation date: same bytes
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["fig.pdf", "fig.png"]  # no temporaries
+    assert_figure(a, tmp_path / "a" / "fig", (3, 2))
+
+
+def test_cli_flow_check_show_and_bad_input(labelled: Path, tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
     runner, app = CliRunner(), _app()
     root = labelled / "root"
     r = runner.invoke(app, ["flow", str(root), str(tmp_path / "f"), "--seqs", "0", "--workers", "2",
@@ -148,13 +200,45 @@ def test_cli_flow_check_show_and_bad_input(labelled: Path, tmp_path: Path) -> No
     assert r.exit_code == 0, r.output
     metrics = pd.read_csv(tmp_path / "c" / "flow_check_metrics.csv")
     assert set(metrics["source"]) == {"transformation", "translation"}
-    assert (tmp_path / "c" / "flow_check_yaw.png").read_bytes()[:8] == PNG_MAGIC
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
+        "flow_check_metrics.csv", "flow_check_objects.csv", "flow_check_yaw.pdf", "flow_check_yaw.png"]
+    yaw = tmp_path / "c" / "flow_check_yaw"
+    assert_figure([yaw.with_suffix(".pdf"), yaw.with_suffix(".png")], yaw)
     assert len(pd.read_csv(tmp_path / "c" / "flow_check_objects.csv")) == 2 * 19
-    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == [f"0000_00000{i}_bev.png" for i in (0, 1)]
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == [
+        f"0000_00000{i}_bev.{x}" for i in (0, 1) for x in ("pdf", "png")]
+    # without --out: the tables only, nothing written anywhere (not into the cwd, not into FLOW_DIR)
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    r = runner.invoke(app, ["flow-check", str(root), str(tmp_path / "f"), "--seqs", "0", "--no-progress"],
+                      env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    assert "per object" in r.output and "no files written" in r.output
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    for option, folder in (("--out", tmp_path / "f" / "check"), ("--plots", root / "plots"),
+                           ("--out", tmp_path / "f")):
+        r = runner.invoke(app, ["flow-check", str(root), str(tmp_path / "f"), option, str(folder),
+                                "--no-progress"])
+        assert r.exit_code == 2 and "is inside the input" in r.output, r.output
+        assert not list(folder.glob("flow_check*")) and not list(folder.glob("*_bev.*"))
+    assert not (tmp_path / "f" / "check").exists() and not (root / "plots").exists()
+    r = runner.invoke(app, ["flow-check", str(root), str(tmp_path / "f"), "--split", "nope", "--no-progress"])
+    assert r.exit_code == 2 and "unknown split 'nope'" in r.output
     r = runner.invoke(app, ["flow-show", str(root), "0", "2", "--out", str(tmp_path / "s"), "--method",
                             "translation"])
     assert r.exit_code == 0, r.output
     assert read_ply(tmp_path / "s" / "0000_000002.ply").shape[0] > 0
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [
+        "0000_000002.ply", "0000_000002_bev.pdf", "0000_000002_bev.png"]
+    r = runner.invoke(app, ["flow-show", str(root), "0", "2"])
+    assert r.exit_code == 2 and "Missing option '--out'" in r.output
+    for folder in (root / "show", tmp_path / "f" / "show"):
+        r = runner.invoke(app, ["flow-show", str(root), "0", "2", "--flow-dir", str(tmp_path / "f"), "--out",
+                                str(folder)])
+        assert r.exit_code == 2 and "is inside the input" in r.output and not folder.exists(), r.output
+    r = runner.invoke(app, ["flow", str(root), str(root / "flow"), "--no-progress"])
+    assert r.exit_code == 2 and "is inside the input ROOT" in r.output and not (root / "flow").exists()
     r = runner.invoke(app, ["flow", str(root), str(tmp_path / "g"), "--method", "icp"])
     assert r.exit_code == 2 and "--method" in r.output
     r = runner.invoke(app, ["flow", str(root), str(tmp_path / "g"), "--classes", "Car,Boat"])

@@ -1,0 +1,59 @@
+"""Options shared by the commands: which sequences (`--split`, `--seqs`, `--seqmap`) and where outputs go.
+
+One rule everywhere: ``--seqs`` wins over ``--seqmap``, which wins over ``--split``; with none of them a
+command works on every sequence of ROOT it can use (:func:`choose_sequences`'s ``available``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from dft_data.errors import DftInputError
+from dft_data.kitti.root import TrackingRoot
+from dft_data.kitti.splits import resolve_sequences
+
+DEFAULT_SEQUENCES = "Without --split / --seqs / --seqmap: every sequence of ROOT."
+
+SplitOption = Annotated[str | None, typer.Option(
+    "--split", help="Named split: paper, ab3dmot (+ -train / -val), all, or NAME of a seqmap "
+    "ROOT/evaluate_tracking.seqmap.NAME (the root's file wins over a built-in name). " + DEFAULT_SEQUENCES,
+)]
+SeqsOption = Annotated[str | None, typer.Option(
+    "--seqs", help="Sequences, e.g. '16,17' or '0016 0017' (over --seqmap and --split).",
+)]
+SeqmapOption = Annotated[Path | None, typer.Option(
+    "--seqmap", help="A TrackEval seqmap file: its sequences, frame counts checked against ROOT "
+    "(over --split).",
+)]
+
+
+def choose_sequences(
+    root: TrackingRoot | str | Path,
+    split: str | None,
+    seqs: str | None,
+    seqmap: Path | None,
+    available: Iterable[str] | None = None,
+) -> list[str]:
+    """The sequences a command works on, sorted: ``seqs``, else the ``seqmap`` file's rows, else the
+    ``split`` name (built-in or a seqmap of the root), else all of ``available``. ``available`` is what
+    the command can use (default: every sequence of ``root``, :meth:`TrackingRoot.sequences`); bad names,
+    absent sequences and seqmap frame counts that disagree with the root raise :class:`DftInputError`."""
+    tr = root if isinstance(root, TrackingRoot) else TrackingRoot(root)
+    return resolve_sequences(split, seqs, available=available, seqmap=seqmap, root=tr)
+
+
+def refuse_inside_inputs(out: Path, inputs: Mapping[str, Path | None], option: str = "--out") -> None:
+    """Raise :class:`DftInputError` when the output folder ``out`` is, or lies inside, one of ``inputs``
+    (``{name: path}``, e.g. ``{"ROOT": root}``): a command never writes into its inputs."""
+    target = out.resolve()
+    for name, path in inputs.items():
+        if path is None:
+            continue
+        source = path.resolve()
+        if target == source or source in target.parents:
+            raise DftInputError(option, f"{out} is inside the input {name} ({path}); "
+                                "choose a folder outside the inputs")
