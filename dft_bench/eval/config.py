@@ -8,6 +8,8 @@ from types import MappingProxyType
 SIMS = ("2d", "bev", "3d")
 METRIC_FAMILIES = ("hota", "clear", "identity", "samota")
 DEFAULT_METRICS = ("hota", "clear", "identity")
+SAMOTA_PROTOCOLS = ("ab3dmot", "dft")
+SAMOTA_SIMS = ("2d", "3d")
 
 
 @dataclass(frozen=True)
@@ -41,11 +43,13 @@ class EvalConfig:
     (3D IoU) of the boxes. ``distractor_iou``: the similarity at which a tracker box counts as matched to
     a distractor or ignored ground truth and is removed; KITTI uses 0.5 in 2D, and we use 0.25 in BEV / 3D
     (None picks these), the 3D IoU that AB3DMOT counts as a detection of the object. ``clear_iou``: the
-    CLEAR / Identity match threshold. ``samota_iou``, ``samota_points``: the 3D IoU threshold and number of
-    recall points of AB3DMOT's sAMOTA family. ``max_occlusion``, ``max_truncation``, ``min_height`` (px),
-    ``dontcare_ioa``: KITTI's ignore rules (ground truth beyond the limits is ignored; an unmatched tracker
-    box at most ``min_height`` tall, or with more than ``dontcare_ioa`` of its area in a DontCare region,
-    is removed).
+    CLEAR / Identity match threshold. ``samota_protocol``: "ab3dmot" (AB3DMOT's evaluation script, exactly) or
+    "dft" (KITTI preprocessing + TrackEval's CLEAR, 3D only); ``samota_sim``: its "3d" or "2d" overlap;
+    ``samota_iou``: its match threshold (None: the script's defaults, 0.25 in 3d, 0.5 in 2d);
+    ``samota_points``: its number of recall points. ``max_occlusion``, ``max_truncation``, ``min_height``
+    (px), ``dontcare_ioa``: KITTI's ignore rules (ground truth beyond the limits is ignored; an unmatched
+    tracker box at most ``min_height`` tall, or with more than ``dontcare_ioa`` of its area in a DontCare
+    region, is removed).
     """
 
     sim: str = "2d"
@@ -53,7 +57,9 @@ class EvalConfig:
     metrics: tuple[str, ...] = DEFAULT_METRICS
     distractor_iou: float | None = None
     clear_iou: float = 0.5
-    samota_iou: float = 0.25
+    samota_protocol: str = "ab3dmot"
+    samota_sim: str = "3d"
+    samota_iou: float | None = None
     samota_points: int = 40
     max_occlusion: int = 2
     max_truncation: int = 0
@@ -70,13 +76,25 @@ class EvalConfig:
         if bad or not self.metrics:
             known = ", ".join(METRIC_FAMILIES)
             raise ValueError(f"metrics must be among {known}, got {', '.join(self.metrics)}")
-        for name in ("clear_iou", "samota_iou"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in (0, 1]")
+        if not 0.0 < self.clear_iou <= 1.0:
+            raise ValueError("clear_iou must be in (0, 1]")
+        if self.samota_iou is not None and not 0.0 < self.samota_iou <= 1.0:
+            raise ValueError("samota_iou must be in (0, 1]")
+        if self.samota_protocol not in SAMOTA_PROTOCOLS:
+            raise ValueError(f"samota_protocol must be one of {', '.join(SAMOTA_PROTOCOLS)}")
+        if self.samota_sim not in SAMOTA_SIMS or (self.samota_protocol == "dft" and self.samota_sim != "3d"):
+            raise ValueError("samota_sim must be 3d or 2d (2d with the ab3dmot protocol only)")
         if self.distractor_iou is not None and not 0.0 < self.distractor_iou <= 1.0:
             raise ValueError("distractor_iou must be in (0, 1]")
         if self.samota_points < 1:
             raise ValueError("samota_points must be positive")
+
+    @property
+    def samota_threshold(self) -> float:
+        """The sAMOTA match threshold actually used."""
+        if self.samota_iou is not None:
+            return self.samota_iou
+        return 0.5 if self.samota_sim == "2d" else 0.25
 
     @property
     def distractor_threshold(self) -> float:

@@ -1,19 +1,24 @@
-"""AB3DMOT's 3D MOT metrics: sAMOTA, AMOTA and AMOTP over recall points (Weng et al., AB3DMOT, 2020).
+"""AB3DMOT's 3D MOT metrics: sAMOTA, AMOTA and AMOTP over recall points (Weng et al., AB3DMOT, 2020), in two
+protocols (``EvalConfig.samota_protocol``; docs/eval.md, "sAMOTA: the AB3DMOT protocol"):
 
-As AB3DMOT's evaluation does it, for one class over all the sequences:
+- ``ab3dmot`` (default): AB3DMOT's own ``scripts/KITTI/evaluate.py``, figure for figure
+  (:mod:`dft_bench.eval.ab3dmot_protocol`), in its 3D or 2D mode.
+- ``dft``: the same recall-point construction on the project's own evaluation path, 3D only:
 
-1. Each tracker box's score becomes its track's mean score (tracks are kept or dropped whole).
-2. A first CLEAR pass over everything (3D IoU >= ``samota_iou``, default 0.25) gives the scores of the
-   matched boxes; sorted high to low, the score at which the matched count first reaches recall
-   r = k / L (k = 1..L, L = 40) is that recall point's threshold (AB3DMOT's ``getThresholds``).
-3. For each threshold, the tracks with mean score >= it are scored again (KITTI preprocessing, then
-   TrackEval's CLEAR), giving MOTA_r = 1 - (FN + FP + IDSW) / n_gt, MOTP_r (mean IoU of the matches) and
-   sMOTA_r = min(1, max(0, 1 - (FN + FP + IDSW - (1 - r) n_gt) / (r n_gt))).
-4. sAMOTA, AMOTA, AMOTP are the sums over the recall points divided by L (points never reached add 0).
+  1. Each tracker box's score becomes its track's mean score (tracks are kept or dropped whole).
+  2. A first CLEAR pass over everything (3D IoU >= the sAMOTA threshold, default 0.25) gives the scores of
+     the matched boxes; sorted high to low, the score at which the matched count first reaches recall
+     r = k / L (k = 1..L, L = 40) is that recall point's threshold (AB3DMOT's ``getThresholds``).
+  3. For each threshold, the tracks with mean score >= it are scored again (KITTI preprocessing, then
+     TrackEval's CLEAR), giving MOTA_r = 1 - (FN + FP + IDSW) / n_gt, MOTP_r (mean IoU of the matches) and
+     sMOTA_r = min(1, max(0, 1 - (FN + FP + IDSW - (1 - r) n_gt) / (r n_gt))).
+  4. sAMOTA, AMOTA, AMOTP are the sums over the recall points divided by L (points never reached add 0).
 
-Differences from AB3DMOT's script, on purpose: the matching and ignore rules are the same KITTI
-preprocessing the HOTA path uses (so n_gt counts the ground truth actually scored; AB3DMOT's also counts
-matches to ignored ground truth), and CLEAR is TrackEval's.
+  It differs from the script on purpose: the matching and ignore rules are the KITTI preprocessing the HOTA
+  path uses (lidar-frame 3D IoU through the calibration, Person as the pedestrian distractor, n_gt counts
+  only the ground truth actually scored, where the script also counts matches to ignored ground truth),
+  CLEAR is TrackEval's (matches kept from the previous frame first), and no state carries over between the
+  passes.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import trackeval
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from dft_bench.eval.ab3dmot_protocol import Ab3dmotSettings, ClearResult, SamotaResult, evaluate_class
 from dft_bench.eval.config import ClassRule, EvalConfig
 from dft_bench.eval.data import TrackRows
 from dft_bench.eval.kitti3d import ScoredSequence
@@ -94,11 +100,49 @@ def samota_scores(
     rule: ClassRule,
     cfg: EvalConfig,
     on_point: Callable[[], None] | None = None,
-) -> dict[str, dict[str, float]]:
-    """``{"COMBINED_SEQ": {"sAMOTA", "AMOTA", "AMOTP"}}`` (fractions) of one class over the sequences,
-    which must carry 3D IoU similarity; ``on_point`` is called after each recall point is scored."""
+) -> SamotaResult:
+    """sAMOTA of one class over the sequences in ``cfg.samota_protocol``; ``on_point`` is called after each
+    recall point is scored. The ``dft`` protocol needs sequences with 3D IoU similarity; ``ab3dmot`` reads
+    only their rows (its overlaps are its own)."""
+    if cfg.samota_protocol == "ab3dmot":
+        st = Ab3dmotSettings(
+            sim=cfg.samota_sim, iou=cfg.samota_threshold, points=cfg.samota_points,
+            max_occlusion=cfg.max_occlusion, max_truncation=cfg.max_truncation, min_height=cfg.min_height,
+            dontcare_ioa=cfg.dontcare_ioa,
+        )
+        runs = [(sc.gt, sc.trk, sc.num_frames) for sc in sequences.values()]
+        return evaluate_class(runs, rule.name, st, on_point)
+    return _dft_scores(sequences, rule, cfg, on_point)
+
+
+def _dft_point(comb: dict[str, Any], threshold: float, r: float, num_gt: int, frames: int) -> ClearResult:
+    """A recall point of the ``dft`` protocol from TrackEval's combined CLEAR (counts it has no notion of,
+    such as ignored objects and trajectories, are None)."""
+    errors = comb["CLR_FN"] + comb["CLR_FP"] + comb["IDSW"]
+    tp, fp, fn = int(comb["CLR_TP"]), int(comb["CLR_FP"]), int(comb["CLR_FN"])
+    return ClearResult(
+        threshold=float(threshold), recall_point=float(r),
+        sMOTA=min(1.0, max(0.0, 1.0 - (errors - (1.0 - r) * num_gt) / (r * num_gt))),
+        MOTA=1.0 - errors / num_gt, MOTP=float(comb["MOTP"]), MOTAL=float(comb["MOTAL"]),
+        MODA=float(comb["MODA"]), MODP=None, recall=float(comb["CLR_Re"]), precision=float(comb["CLR_Pr"]),
+        F1=float(comb["CLR_F1"]), FAR=fp / frames, MT=float(comb["MTR"]), PT=float(comb["PTR"]),
+        ML=float(comb["MLR"]), TP=tp, ignored_TP=None, FP=fp, FN=fn, ignored_FN=None, IDS=int(comb["IDSW"]),
+        FRAG=int(comb["Frag"]), gt_objects=tp + fn, ignored_gt_objects=None,
+        gt_trajectories=int(comb["MT"] + comb["PT"] + comb["ML"]), tracker_objects=tp + fp,
+        ignored_tracker_objects=None, tracker_trajectories=None,
+    )
+
+
+def _dft_scores(
+    sequences: dict[str, ScoredSequence],
+    rule: ClassRule,
+    cfg: EvalConfig,
+    on_point: Callable[[], None] | None = None,
+) -> SamotaResult:
+    """The ``dft`` protocol (module docstring); sequences must carry 3D IoU similarity."""
+    iou = cfg.samota_threshold
     cfg = replace(cfg, sim="3d")  # the 3D distractor threshold, whatever the run's --sim
-    clear = trackeval.metrics.CLEAR({"THRESHOLD": cfg.samota_iou, "PRINT_CONFIG": False})
+    clear = trackeval.metrics.CLEAR({"THRESHOLD": iou, "PRINT_CONFIG": False})
     averaged, frames = {}, {}
     for s, sc in sequences.items():
         mean = track_mean_scores(sc.trk, rule)
@@ -106,14 +150,15 @@ def samota_scores(
         frames[s] = frame_similarities(averaged[s][0], [rule])
     first = {s: preprocess_sequence(sc, [rule], cfg, frames[s])[0] for s, (sc, _) in averaged.items()}
     num_gt = sum(d["num_gt_dets"] for d in first.values())
-    scores = [c for d in first.values() for c in matched_confidences(d, cfg.samota_iou)]
-    totals = {"sAMOTA": 0.0, "AMOTA": 0.0, "AMOTP": 0.0}
+    scores = [c for d in first.values() for c in matched_confidences(d, iou)]
+    n_frames = sum(sc.num_frames for sc in sequences.values())
     if num_gt == 0 or not scores:
-        return {"COMBINED_SEQ": totals}
+        return SamotaResult("dft", "3d", iou, cfg.samota_points, (), None, 0.0, 0.0, 0.0)
     thresholds, recalls = recall_thresholds(scores, num_gt, cfg.samota_points)
     eval_clear = type(clear).eval_sequence.__wrapped__
     combined: dict[float, dict[str, Any]] = {}  # tied scores give the same threshold more than once
     caches: dict[str, dict] = {s: {} for s in averaged}  # frames whose kept rows did not change
+    curve: list[ClearResult] = []
     for thr, r in zip(thresholds, recalls, strict=True):
         if thr not in combined:
             res = {}
@@ -121,11 +166,12 @@ def samota_scores(
                 data = preprocess_sequence(sc, [rule], cfg, frames[s], keep=mean >= thr, cache=caches[s])[0]
                 res[s] = eval_clear(clear, data)
             combined[thr] = clear.combine_sequences(res)
-        comb = combined[thr]
+        curve.append(_dft_point(combined[thr], thr, r, num_gt, n_frames))
         if on_point is not None:
             on_point()
-        errors = comb["CLR_FN"] + comb["CLR_FP"] + comb["IDSW"]
-        totals["AMOTA"] += 1.0 - errors / num_gt
-        totals["sAMOTA"] += min(1.0, max(0.0, 1.0 - (errors - (1.0 - r) * num_gt) / (r * num_gt)))
-        totals["AMOTP"] += float(comb["MOTP"])
-    return {"COMBINED_SEQ": {k: v / cfg.samota_points for k, v in totals.items()}}
+    best = max(curve, key=lambda p: p.MOTA)
+    points = cfg.samota_points
+    return SamotaResult(
+        "dft", "3d", iou, points, tuple(curve), best, sum(p.sMOTA for p in curve) / points,
+        sum(p.MOTA for p in curve) / points, sum(p.MOTP for p in curve) / points,
+    )
