@@ -7,13 +7,13 @@ from typing import Annotated
 
 import typer
 from dft_cli.common import console, err_console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences
 
 from dft_bench.eval.config import DEFAULT_METRICS, SIMS, EvalConfig
 from dft_bench.eval.report import print_summary, print_warnings, write_reports, write_summary_json
 from dft_bench.eval.runner import evaluate
 from dft_data.errors import DftInputError
 from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import resolve_sequences
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -21,13 +21,34 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(t for t in text.replace(",", " ").split() if t)
 
 
+def _labelled_root(gt_root: Path, subset: str) -> TrackingRoot:
+    """The ground-truth root; a testing root (``--subset testing``, a ``testing`` folder without labels, or
+    a root with only ``testing/``) is refused in one line: it has no labels to score against."""
+    if subset not in ("training", "testing"):
+        raise DftInputError("--subset", f"must be training or testing, got {subset!r}")
+    only_testing = (gt_root / "testing").is_dir() and not (gt_root / "training").is_dir()
+    if subset == "testing" or (only_testing and not (gt_root / "label_02").is_dir()):
+        raise DftInputError(gt_root, "no ground truth in a testing root; use dft export-kitti")
+    root = TrackingRoot(gt_root)
+    if root.base.name == "testing" and not any(map(root.has_labels, root.sequences())):
+        raise DftInputError(gt_root, "no ground truth in a testing root; use dft export-kitti")
+    return root
+
+
 def eval_command(
     gt_root: Annotated[Path, typer.Argument(help="KITTI tracking root: label_02 (+ calib for bev / 3d).")],
-    trackers_dir: Annotated[Path, typer.Argument(help="Folder of trackers: <tracker>/data/SSSS.txt.")],
-    split: Annotated[
-        str | None, typer.Option(help="Named split (paper, ab3dmot, all, *-train); default: all labelled.")
-    ] = None,
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '16,17' (overrides --split).")] = None,
+    trackers_dir: Annotated[Path, typer.Argument(
+        help="Tracker results: <tracker>/data/SSSS.txt (TrackEval), data/SSSS.txt, SSSS.txt or AB3DMOT's "
+        "data_0/SSSS.txt.")],
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
+    allow_missing: Annotated[bool, typer.Option(
+        "--allow-missing", help="Count a scored sequence without a result file as empty (else an error).",
+    )] = False,
+    subset: Annotated[
+        str, typer.Option(help="training (labelled) or testing (refused: no labels).")
+    ] = "training",
     sim: Annotated[str, typer.Option(help="Similarity: 2d (official KITTI), bev or 3d IoU.")] = "2d",
     classes: Annotated[str, typer.Option(help="Classes: car, pedestrian, cyclist.")] = "car,pedestrian",
     metrics: Annotated[
@@ -40,11 +61,24 @@ def eval_command(
         float | None, typer.Option(help="Distractor match threshold (default 0.5 in 2d, 0.25 in bev / 3d).")
     ] = None,
     clear_iou: Annotated[float, typer.Option(help="CLEAR / Identity match threshold.")] = 0.5,
-    samota_iou: Annotated[float, typer.Option(help="sAMOTA 3D IoU threshold.")] = 0.25,
+    samota_protocol: Annotated[
+        str, typer.Option(help="sAMOTA protocol: ab3dmot (AB3DMOT's evaluate.py) or dft (docs/eval.md).")
+    ] = "ab3dmot",
+    samota_sim: Annotated[
+        str, typer.Option(help="sAMOTA overlap: 3d (camera-frame 3D IoU) or 2d (image boxes).")
+    ] = "3d",
+    samota_iou: Annotated[
+        float | None, typer.Option(help="sAMOTA match threshold (default: 0.25 in 3d, 0.5 in 2d).")
+    ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
-    """Score every tracker in TRACKERS_DIR against the ground truth in GT_ROOT, side by side."""
+    """Score every tracker in TRACKERS_DIR against the ground truth in GT_ROOT, side by side.
+
+    The sequences scored are TrackEval's: --seqs, --seqmap or --split when given, else the root's
+    evaluate_tracking.seqmap.training (TrackEval's default), else the labelled sequences that have result
+    files. A scored sequence without a result file is an error unless --allow-missing."""
     with input_errors():
+        root = _labelled_root(gt_root, subset)
         if sim not in SIMS:
             raise DftInputError("--sim", f"must be one of {', '.join(SIMS)}, got {sim!r}")
         try:
@@ -54,21 +88,24 @@ def eval_command(
                 metrics=tuple(m.lower() for m in _names(metrics)),
                 distractor_iou=distractor_iou,
                 clear_iou=clear_iou,
+                samota_protocol=samota_protocol.lower(),
+                samota_sim=samota_sim.lower(),
                 samota_iou=samota_iou,
             )
         except ValueError as e:
             raise DftInputError("options", str(e)) from None
         sequences = None
-        if split is not None or seqs is not None:
-            root = TrackingRoot(gt_root)
+        if split is not None or seqs is not None or seqmap is not None:
             labelled = [s for s in root.sequences() if root.has_labels(s)]
-            sequences = resolve_sequences(split, seqs, available=labelled)
+            sequences = choose_sequences(root, split, seqs, seqmap, available=labelled)
         chosen = list(_names(trackers)) if trackers else None
-        result = evaluate(gt_root, trackers_dir, sequences, trackers=chosen, config=cfg, progress=progress)
+        result = evaluate(gt_root, trackers_dir, sequences, trackers=chosen, config=cfg, progress=progress,
+                          allow_missing=allow_missing)
         if json_file is not None:
             write_summary_json(result, json_file)
         if out is not None:
             write_reports(result, out)
+    err_console.print(result.scope, highlight=False, soft_wrap=True)
     print_warnings(result, err_console)
     print_summary(result, console)
 

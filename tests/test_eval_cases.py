@@ -206,7 +206,7 @@ def test_samota_by_hand(tmp_path: Path, sim: str) -> None:
     trk = [*_track(0, "Car", 15.0, 2.0, score=0.9), *_track(1, "Car", 15.0, -3.0, score=0.3),
            *(_obj(f, 2, "Car", 22.0, -7.0, score=s) for f, s in ((0, 0.4), (1, 0.6)))]
     root, trackers = make_case(tmp_path, gt, trk, 2)
-    cfg = EvalConfig(sim=sim, classes=("car",), metrics=("samota",), samota_points=4)
+    cfg = EvalConfig(sim=sim, classes=("car",), metrics=("samota",), samota_points=4, samota_protocol="dft")
     s = evaluate(root, trackers, config=cfg).summary["trk"]["car"]
     # Matched scores 0.9 0.9 0.3 0.3 of 4 gt -> thresholds 0.9 (r 1/4), 0.3 (r 2/4), 0.3 (r 3/4).
     # 0.9: TP 2 FN 2 -> MOTA 0.5, sMOTA 1; 0.3: TP 4 FP 2 -> MOTA 0.5, sMOTA 1 then 1 - 1/3; r 4/4 unreached.
@@ -257,7 +257,9 @@ def test_same_id_for_two_types_is_allowed(tmp_path: Path) -> None:
 def test_missing_tracker_sequence_counts_as_empty(tmp_path: Path) -> None:
     root, trackers = make_case(tmp_path, [_obj(0, 0, "Car", 15.0, 2.0)], [_obj(0, 0, "Car", 15.0, 2.0)], 1)
     (trackers / "trk" / "data" / "0000.txt").unlink()
-    res = evaluate(root, trackers, classes=("car",))
+    with pytest.raises(DftInputError, match="0000.txt"):
+        evaluate(root, trackers, classes=("car",))
+    res = evaluate(root, trackers, classes=("car",), allow_missing=True)
     assert len(res.warnings) == 1 and "0000.txt" in res.warnings[0]
     _check(res.summary["trk"]["car"], {"HOTA": 0, "MOTA": 0, "DetRe": 0})
     with pytest.raises(DftInputError):
@@ -286,9 +288,11 @@ def test_cli_writes_json_csv_plots_report(tmp_path: Path) -> None:
     assert run.exit_code == 0, run.output
     data = json.loads(js.read_text())
     assert set(data["trk"]["car"]) == {"HOTA", "DetA", "AssA", "LocA", "DetRe", "DetPr", "AssRe", "AssPr",
-                                       "MOTA", "MOTP", "IDF1", "IDSW"}
+                                       "MOTA", "MOTP", "IDF1", "IDSW", "MT", "PT", "ML", "Frag", "TP", "FN",
+                                       "FP", "IDR", "IDP", "IDTP", "IDFN", "IDFP", "Dets", "GT_Dets", "IDs",
+                                       "GT_IDs"}
     assert data["trk"]["car"]["IDSW"] == 1
-    for name in ("per_class.csv", "per_sequence.csv", "curves_car.png", "report.md"):
+    for name in ("per_class.csv", "per_sequence.csv", "curves_car.png", "curves_car.pdf", "report.md"):
         assert (out / name).stat().st_size > 0
     assert "| trk | car |" in (out / "report.md").read_text()
     bad = trackers / "trk" / "data" / "0000.txt"

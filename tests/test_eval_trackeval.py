@@ -1,5 +1,7 @@
-"""On the 21 real KITTI label sequences: ``--sim 2d`` equals TrackEval's own Kitti2DBox run exactly; ground
-truth against itself scores 100 in every mode; the batched 3D similarity equals per-frame IoU calls."""
+"""On the 21 real KITTI label sequences: ``--sim 2d`` equals TrackEval's own Kitti2DBox run exactly (every
+HOTA / CLEAR / Identity / Count field, and the JSON's counts MT, PT, ML, Frag, TP, FN, FP, IDTP, IDFN, IDFP,
+Dets, GT_Dets, IDs, GT_IDs); ground truth against itself scores 100 in every mode; the batched 3D similarity
+equals per-frame IoU calls."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from dft_bench.eval.data import read_tracking_file, sequence_lengths
 from dft_bench.eval.kitti3d import scored_sequence
 from dft_bench.eval.perturb import perturbed_result
 from dft_bench.eval.preprocess import frame_similarities, preprocess_sequence
+from dft_bench.eval.runner import CLEAR_COUNTS, COMBINED, COUNT_FIELDS, IDENTITY_COUNTS, IDENTITY_FIELDS
 from dft_data.geometry import bev_iou, iou_3d
 from dft_data.kitti.root import TrackingRoot
 
@@ -50,7 +53,7 @@ def _trackeval_kitti2dbox(gt_folder: Path, trackers: Path, split: str, out: Path
     dataset_config = {"GT_FOLDER": str(gt_folder), "TRACKERS_FOLDER": str(trackers), "SPLIT_TO_EVAL": split,
                       "PRINT_CONFIG": False, "OUTPUT_FOLDER": str(out)}
     metrics = [trackeval.metrics.HOTA(), trackeval.metrics.CLEAR({"PRINT_CONFIG": False}),
-               trackeval.metrics.Identity({"PRINT_CONFIG": False})]
+               trackeval.metrics.Identity({"PRINT_CONFIG": False})]  # the Evaluator adds Count itself
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         evaluator = trackeval.Evaluator(eval_config)
         res, _ = evaluator.evaluate([trackeval.datasets.Kitti2DBox(dataset_config)], metrics)
@@ -72,21 +75,36 @@ def _trackeval_gt_folder(kitti_tracking: Path, tmp: Path, seqmap: str | None = N
 def test_2d_equals_trackeval_kitti2dbox(kitti_tracking: Path, perturbed: Path, tmp_path: Path) -> None:
     ref = _trackeval_kitti2dbox(_trackeval_gt_folder(kitti_tracking, tmp_path), perturbed, "training",
                                 tmp_path / "te_out")["pert"]
-    ours = evaluate(kitti_tracking, perturbed, sim="2d").details["pert"]
+    res = evaluate(kitti_tracking, perturbed, sim="2d")
+    ours = res.details["pert"]
     assert len(ours["car"]) == 22  # 21 sequences and the combination
     compared = 0
     for cls in ("car", "pedestrian"):
         for seq, by_metric in ours[cls].items():
+            assert set(by_metric) == {"HOTA", "CLEAR", "Identity", "Count"}
             for metric, fields in by_metric.items():
                 for field, value in fields.items():
                     expected = ref[seq][cls][metric][field]
                     np.testing.assert_array_equal(value, expected, err_msg=f"{cls} {seq} {field}")
                     compared += 1
-    assert compared > 1500  # ~43 fields x 22 x 2
+            _check_json_fields(res, cls, seq, ref[seq][cls])
+    assert compared > 1700  # ~48 fields x 22 x 2
     comb = ours["car"]["COMBINED_SEQ"]
     # The perturbation is felt everywhere: misses, false positives, id switches.
     assert comb["CLEAR"]["CLR_FN"] > 1000 and comb["CLEAR"]["CLR_FP"] > 500 and comb["CLEAR"]["IDSW"] > 10
     assert 0.5 < np.mean(comb["HOTA"]["HOTA"]) < 0.9
+
+
+def _check_json_fields(res, cls: str, seq: str, ref: dict) -> None:
+    """The summary / per-sequence JSON fields of one sequence (or the combination) against TrackEval's
+    results: counts as the same integers, scores as the same fractions in percent."""
+    fields = res.summary["pert"][cls] if seq == COMBINED else res.per_sequence["pert"][cls][seq]
+    expected = {k: ref["CLEAR"][f] for k, f in CLEAR_COUNTS.items()}
+    expected |= {f: ref["Identity"][f] for f in IDENTITY_COUNTS} | {f: ref["Count"][f] for f in COUNT_FIELDS}
+    for name, value in expected.items():
+        assert type(fields[name]) is int and fields[name] == value, (cls, seq, name)
+    for name in IDENTITY_FIELDS:
+        assert fields[name] == 100.0 * float(ref["Identity"][name]), (cls, seq, name)
 
 
 def test_unknown_type_crashes_trackeval_not_us(kitti_tracking: Path, tmp_path: Path) -> None:
@@ -107,14 +125,22 @@ def test_unknown_type_crashes_trackeval_not_us(kitti_tracking: Path, tmp_path: P
 def test_ground_truth_against_itself_scores_100(kitti_tracking: Path, tmp_path: Path, sim: str) -> None:
     seqs = ["0012", "0016", "0017"]
     (tmp_path / "gt_copy" / "data").mkdir(parents=True)
-    for s in seqs:
-        shutil.copy(kitti_tracking / "label_02" / f"{s}.txt", tmp_path / "gt_copy" / "data")
+    for s in seqs:  # without DontCare rows: AB3DMOT's sAMOTA refuses a result with id -1 twice in a frame
+        lines = (kitti_tracking / "label_02" / f"{s}.txt").read_text().splitlines(keepends=True)
+        kept = "".join(x for x in lines if " DontCare " not in x)
+        (tmp_path / "gt_copy" / "data" / f"{s}.txt").write_text(kept)
     cfg = EvalConfig(sim=sim, classes=("car", "pedestrian", "cyclist"),
                      metrics=("hota", "clear", "identity", "samota"))
     res = evaluate(kitti_tracking, tmp_path, sequences=seqs, config=cfg)
     for cls, fields in res.summary["gt_copy"].items():
+        assert fields["samota"]["best"]["FP"] == fields["samota"]["best"]["FN"] == 0
+        zero = {"IDSW", "FP", "FN", "PT", "ML", "IDFN", "IDFP"}  # Frag: TrackEval counts label gaps
+        same = {"MT": "GT_IDs", "IDs": "GT_IDs", "TP": "GT_Dets", "IDTP": "GT_Dets", "Dets": "GT_Dets"}
         for name, value in fields.items():
-            assert value == pytest.approx(0 if name == "IDSW" else 100, abs=1e-6), (cls, name)
+            if name in same:
+                assert value == fields[same[name]] > 0, (cls, name)
+            elif name not in ("samota", "GT_IDs", "GT_Dets", "Frag"):
+                assert value == pytest.approx(0 if name in zero else 100, abs=1e-6), (cls, name)
         assert res.per_sequence["gt_copy"][cls]["0016"]["GT_Dets"] > 0
 
 

@@ -2,37 +2,55 @@
 
 The files are read here (:mod:`dft_bench.eval.data`), boxed and compared (:mod:`dft_bench.eval.kitti3d`),
 preprocessed (:mod:`dft_bench.eval.preprocess`), and only then handed to ``trackeval.metrics.HOTA /
-CLEAR / Identity``'s ``eval_sequence`` and ``combine_sequences``. TrackEval's Evaluator and datasets are
-not used, which avoids their pitfalls: no config dicts mutated or printed, nothing written into
-site-packages, no class-filter crash on unknown types, no pickling, no plotting side effects.
+CLEAR / Count``'s ``eval_sequence`` and ``combine_sequences``, and to our
+:class:`dft_bench.eval.identity.SparseIdentity` (TrackEval's Identity result in linear memory). Which
+sequences are scored follows TrackEval (:func:`choose_sequences`), and result files are found in any layout
+of :mod:`dft_bench.eval.layouts`. TrackEval's Evaluator and datasets are not used, which avoids their
+pitfalls: no config dicts mutated or printed, nothing written into site-packages, no class-filter crash on
+unknown types, no pickling, no plotting side effects.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 import trackeval
 from rich.progress import Progress
 
+from dft_bench.eval.ab3dmot_protocol import samota_json
+from dft_bench.eval.bootstrap import frame_windows, window_data
 from dft_bench.eval.config import CLASS_RULES, DEFAULT_METRICS, EvalConfig
 from dft_bench.eval.data import TrackRows, empty_rows, read_tracking_file, sequence_lengths
+from dft_bench.eval.identity import SparseIdentity
 from dft_bench.eval.kitti3d import ScoredSequence, scored_sequence
+from dft_bench.eval.layouts import resolve_tracker_files
 from dft_bench.eval.preprocess import preprocess_sequence
 from dft_bench.eval.samota import SAMOTA_FIELDS, samota_scores
 from dft_data.errors import DftInputError
 from dft_data.kitti.calib import Calib
 from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import normalise_sequence
+from dft_data.kitti.splits import normalise_sequence, read_seqmap, root_seqmaps
 
 #: HOTA's summary fields (means over alpha, percent), then CLEAR's and Identity's.
 HOTA_FIELDS = ("HOTA", "DetA", "AssA", "LocA", "DetRe", "DetPr", "AssRe", "AssPr")
 CLEAR_FIELDS = ("MOTA", "MOTP", "IDSW")
-IDENTITY_FIELDS = ("IDF1",)
+#: CLEAR's counts, ``{our name: TrackEval's field}``: trajectories mostly / partly tracked / mostly lost,
+#: fragmentations, and CLR_TP / CLR_FN / CLR_FP.
+CLEAR_COUNTS = MappingProxyType(
+    {"MT": "MT", "PT": "PT", "ML": "ML", "Frag": "Frag", "TP": "CLR_TP", "FN": "CLR_FN", "FP": "CLR_FP"}
+)
+IDENTITY_FIELDS = ("IDF1", "IDR", "IDP")
+IDENTITY_COUNTS = ("IDTP", "IDFN", "IDFP")
+#: TrackEval's Count metric: tracker and ground-truth boxes and ids after preprocessing.
+COUNT_FIELDS = ("Dets", "GT_Dets", "IDs", "GT_IDs")
+#: The seqmap TrackEval's Kitti2DBox reads by default (SPLIT_TO_EVAL "training"), beside label_02.
+DEFAULT_SEQMAP = "training"
 #: The arrays over alpha kept for the plots.
 CURVE_FIELDS = ("HOTA", "DetA", "AssA", "LocA", "DetRe", "DetPr", "AssRe", "AssPr")
 COMBINED = "COMBINED_SEQ"
@@ -42,12 +60,14 @@ COMBINED = "COMBINED_SEQ"
 class EvalResult:
     """The scores of every tracker and class.
 
-    summary: ``{tracker: {class: {field: value}}}``, the SPEC JSON (percent; IDSW a count).
-    per_sequence: ``{tracker: {class: {seq: {field: value}}}}`` with the same fields plus ``GT_Dets`` and
-    ``Dets`` (ground-truth and tracker boxes after preprocessing).
+    summary: ``{tracker: {class: {field: value}}}``, the SPEC JSON (scores in percent; IDSW, MT, PT, ML, Frag,
+    TP, FN, FP, IDTP, IDFN, IDFP and the counts Dets, GT_Dets, IDs, GT_IDs as integers).
+    per_sequence: ``{tracker: {class: {seq: {field: value}}}}`` with the same fields per sequence.
     curves: ``{tracker: {class: {"alpha": [...], "HOTA": [...], ...}}}``, fractions over alpha 0.05..0.95.
     details: ``{tracker: {class: {seq or "COMBINED_SEQ": {metric: TrackEval result dict}}}}``, TrackEval's
-    own per-sequence and combined results (arrays over alpha for HOTA).
+    own per-sequence and combined results (arrays over alpha for HOTA); with sAMOTA, the combined entry's
+    ``"sAMOTA"`` is the class's :class:`dft_bench.eval.ab3dmot_protocol.SamotaResult`.
+    scope: one line saying which sequences were scored and why (:func:`choose_sequences`).
     """
 
     config: EvalConfig
@@ -58,68 +78,147 @@ class EvalResult:
     curves: dict[str, dict[str, dict[str, list[float]]]]
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]]
     warnings: tuple[str, ...]
+    scope: str = ""
 
 
 def _metric_objects(cfg: EvalConfig) -> dict[str, Any]:
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"Count": trackeval.metrics.Count()}
     if "hota" in cfg.metrics:
         out["HOTA"] = trackeval.metrics.HOTA()
     if "clear" in cfg.metrics:
         out["CLEAR"] = trackeval.metrics.CLEAR({"THRESHOLD": cfg.clear_iou, "PRINT_CONFIG": False})
     if "identity" in cfg.metrics:
-        out["Identity"] = trackeval.metrics.Identity({"THRESHOLD": cfg.clear_iou, "PRINT_CONFIG": False})
+        out["Identity"] = SparseIdentity(cfg.clear_iou)
     return out
 
 
 def _eval_sequence(metric: Any, data: dict[str, Any]) -> dict[str, Any]:
     """``metric.eval_sequence(data)`` without TrackEval's timing wrapper, which prints whenever any
     Evaluator in the process turned its global timing flag on."""
-    return type(metric).eval_sequence.__wrapped__(metric, data)
+    method = type(metric).eval_sequence
+    return getattr(method, "__wrapped__", method)(metric, data)
 
 
-def summarise(res: dict[str, dict[str, Any]]) -> dict[str, float]:
-    """SPEC fields (percent) of one sequence's or the combined TrackEval results ``{metric: fields}``."""
-    out: dict[str, float] = {}
+def summarise(res: dict[str, Any]) -> dict[str, Any]:
+    """SPEC fields (percent) of one sequence's or the combined TrackEval results ``{metric: fields}``; with
+    sAMOTA also its full ``samota`` entry (:func:`dft_bench.eval.ab3dmot_protocol.samota_json`)."""
+    out: dict[str, Any] = {}
     if "HOTA" in res:
         out.update({f: 100.0 * float(np.mean(res["HOTA"][f])) for f in HOTA_FIELDS})
     if "CLEAR" in res:
         out["MOTA"] = 100.0 * float(res["CLEAR"]["MOTA"])
         out["MOTP"] = 100.0 * float(res["CLEAR"]["MOTP"])
         out["IDSW"] = int(res["CLEAR"]["IDSW"])
+        out.update({k: int(res["CLEAR"][f]) for k, f in CLEAR_COUNTS.items()})
     if "Identity" in res:
-        out["IDF1"] = 100.0 * float(res["Identity"]["IDF1"])
+        out.update({f: 100.0 * float(res["Identity"][f]) for f in IDENTITY_FIELDS})
+        out.update({f: int(res["Identity"][f]) for f in IDENTITY_COUNTS})
     if "sAMOTA" in res:
-        out.update({f: 100.0 * float(res["sAMOTA"][f]) for f in SAMOTA_FIELDS})
+        out.update({f: 100.0 * float(getattr(res["sAMOTA"], f)) for f in SAMOTA_FIELDS})
+        out["samota"] = samota_json(res["sAMOTA"])
     return out
 
 
-def list_trackers(trackers_dir: Path, trackers: list[str] | None) -> list[str]:
-    """Tracker names: folders of ``trackers_dir`` with a ``data`` folder (all, sorted) or the given ones."""
-    if not trackers_dir.is_dir():
-        raise DftInputError(trackers_dir, "trackers folder is not a directory")
-    found = sorted(p.name for p in trackers_dir.iterdir() if (p / "data").is_dir())
+def list_trackers(trackers_dir: Path, trackers: list[str] | None) -> dict[str, Path]:
+    """``{tracker: folder of its SSSS.txt files}`` for every tracker in ``trackers_dir`` (any layout of
+    :func:`dft_bench.eval.layouts.resolve_tracker_files`, sorted by name), or for the given ones."""
+    found = resolve_tracker_files(trackers_dir)
     if trackers is None:
-        if not found:
-            raise DftInputError(trackers_dir, "no tracker folders (TRACKERS_DIR/<tracker>/data/SSSS.txt)")
         return found
     missing = [t for t in trackers if t not in found]
     if missing:
-        raise DftInputError(trackers_dir, f"no such tracker (with a data/ folder): {', '.join(missing)}")
-    return list(trackers)
+        known = ", ".join(found)
+        raise DftInputError(trackers_dir, f"no such tracker: {', '.join(missing)} (found: {known})")
+    return {t: found[t] for t in trackers}
 
 
-def choose_sequences(root: TrackingRoot, sequences: list[str] | None) -> list[str]:
-    """The requested sequences (every labelled one by default); each needs a label file."""
-    labelled = [s for s in root.sequences() if root.has_labels(s)]
-    if sequences is None:
+def sequence_text(seqs: list[str]) -> str:
+    """Sorted sequence names with runs of three or more shortened: ``0000-0015 0018 0020``."""
+    ints = sorted(int(s) for s in seqs)
+    parts: list[str] = []
+    i = 0
+    while i < len(ints):
+        j = i
+        while j + 1 < len(ints) and ints[j + 1] == ints[j] + 1:
+            j += 1
+        run = [f"{v:04d}" for v in ints[i:j + 1]]
+        parts += [f"{run[0]}-{run[-1]}"] if len(run) >= 3 else run
+        i = j + 1
+    return " ".join(parts)
+
+
+def _count(items: list[str], noun: str) -> str:
+    """``"1 sequence"``, ``"5 sequences"``."""
+    return f"{len(items)} {noun}{'' if len(items) == 1 else 's'}"
+
+
+def choose_sequences(
+    root: TrackingRoot, sequences: list[str] | None, folders: Mapping[str, Path]
+) -> tuple[list[str], str]:
+    """The sequences to score, sorted, and one line saying why. TrackEval's scope: the given ``sequences``
+    (from ``--seqs`` / ``--seqmap`` / ``--split``); else the root's ``evaluate_tracking.seqmap.training``
+    (what TrackEval's Kitti2DBox reads by default); else, without that seqmap, the labelled sequences
+    with a result file in one of the trackers' ``folders``. Each needs a label file."""
+    seqmaps = root_seqmaps(root)
+    if sequences is not None:
+        chosen = sorted({normalise_sequence(s) for s in sequences})
+        line = f"scoring {_count(chosen, 'sequence')}: {sequence_text(chosen)}"
+    elif DEFAULT_SEQMAP in seqmaps:
+        chosen = sorted(read_seqmap(seqmaps[DEFAULT_SEQMAP]))
+        line = f"scoring the {_count(chosen, 'sequence')} of {seqmaps[DEFAULT_SEQMAP]} (TrackEval's default)"
+    else:
+        labelled = [s for s in root.sequences() if root.has_labels(s)]
         if not labelled:
             raise DftInputError(root.path, "no label_02 files in the ground-truth root")
-        return labelled
-    chosen = sorted({normalise_sequence(s) for s in sequences})
+        chosen = [s for s in labelled if any((f / f"{s}.txt").is_file() for f in folders.values())]
+        if not chosen:
+            where = ", ".join(str(f) for f in folders.values())
+            raise DftInputError(root.path, f"no result file SSSS.txt of a labelled sequence in {where}")
+        why = (f"no seqmap in {root.path}" if not seqmaps else
+               f"no evaluate_tracking.seqmap.{DEFAULT_SEQMAP} in {root.path}, only {', '.join(seqmaps)}")
+        line = f"scoring {_count(chosen, 'sequence')} with result files: {sequence_text(chosen)} ({why})"
     for s in chosen:
         if not root.has_labels(s):
             raise DftInputError(root.label_path(s), "ground-truth label file missing")
-    return chosen
+    return chosen, line
+
+
+def missing_results(
+    root: TrackingRoot,
+    trackers_dir: Path,
+    folders: Mapping[str, Path],
+    seqs: list[str],
+    allow: bool,
+    scope: str,
+) -> list[str]:
+    """Warnings for the scored sequences without a result file: none when every tracker has every file;
+    one line when ``allow`` (they count as empty results); else :class:`DftInputError` naming them all,
+    the ``scope`` line and the root's seqmaps whose sequences all have results."""
+    missing = {n: [s for s in seqs if not (f / f"{s}.txt").is_file()] for n, f in folders.items()}
+    missing = {n: m for n, m in missing.items() if m}
+    if not missing:
+        return []
+    files = _count([s for m in missing.values() for s in m], "result file")
+    listing = "; ".join(f"{folders[n]}: {' '.join(f'{s}.txt' for s in m)}" for n, m in missing.items())
+    if allow:
+        return [f"{files} missing, counted as empty results: {listing}"]
+    covered = [name for name, path in root_seqmaps(root).items() if _all_present(path, folders)]
+    hint = f"; seqmaps of the root with every result present: {', '.join(covered)}" if covered else ""
+    raise DftInputError(
+        trackers_dir,
+        f"{files} missing ({scope}): {listing} (--allow-missing counts them as empty; "
+        f"--split / --seqs / --seqmap choose the sequences{hint})",
+    )
+
+
+def _all_present(seqmap: Path, folders: Mapping[str, Path]) -> bool:
+    """True when every tracker folder has a result file for every sequence of the seqmap (False for a
+    seqmap that does not parse: it is only a hint)."""
+    try:
+        seqs = read_seqmap(seqmap)
+    except DftInputError:
+        return False
+    return all((f / f"{s}.txt").is_file() for f in folders.values() for s in seqs)
 
 
 def evaluate(
@@ -133,21 +232,24 @@ def evaluate(
     metrics: tuple[str, ...] = DEFAULT_METRICS,
     config: EvalConfig | None = None,
     progress: bool = False,
+    allow_missing: bool = False,
 ) -> EvalResult:
-    """Score every tracker in ``trackers_dir`` (TrackEval layout ``<tracker>/data/SSSS.txt``) on the
-    sequences of the KITTI tracking root ``gt_root``. ``config`` (if given) replaces sim / classes /
-    metrics. A missing tracker file counts as an empty result, with a warning; bad input raises
+    """Score every tracker in ``trackers_dir`` (any layout of :mod:`dft_bench.eval.layouts`) on the
+    sequences of the KITTI tracking root ``gt_root`` that :func:`choose_sequences` picks. ``config`` (if
+    given) replaces sim / classes / metrics. A scored sequence without a result file is an input error
+    unless ``allow_missing`` (then an empty result, with one warning); bad input raises
     :class:`DftInputError` naming the file and line."""
     cfg = config or EvalConfig(sim=sim, classes=tuple(classes), metrics=tuple(metrics))
     root = TrackingRoot(gt_root)
-    seqs = choose_sequences(root, sequences)
-    names = list_trackers(Path(trackers_dir), trackers)
+    folders = list_trackers(Path(trackers_dir), trackers)
+    names = list(folders)
+    seqs, scope = choose_sequences(root, sequences, folders)
+    warnings = missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
     lengths = sequence_lengths(root, seqs)
-    need_calib = cfg.sim != "2d" or "samota" in cfg.metrics
+    need_calib = cfg.sim != "2d" or ("samota" in cfg.metrics and cfg.samota_protocol == "dft")
     gt_rows = {s: read_tracking_file(root.label_path(s), lengths[s]) for s in seqs}
     calibs = {s: root.calib(s) for s in seqs} if need_calib else {}
     metric_objs = _metric_objects(cfg)
-    warnings: list[str] = []
 
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]] = {}
     with _progress(progress) as bar:
@@ -156,8 +258,7 @@ def evaluate(
             per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
             scored: dict[str, ScoredSequence] = {}
             for s in seqs:
-                trk_path = Path(trackers_dir) / name / "data" / f"{s}.txt"
-                trk = _tracker_rows(trk_path, lengths[s], warnings, name)
+                trk = _tracker_rows(folders[name] / f"{s}.txt", lengths[s])
                 scored[s] = scored_sequence(s, lengths[s], cfg.sim, gt_rows[s], trk, calibs.get(s))
                 datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in cfg.classes], cfg)
                 for c, data in zip(cfg.classes, datas, strict=True):
@@ -171,14 +272,12 @@ def evaluate(
                 }
                 if "samota" in cfg.metrics:
                     on_point = _ticker(bar, f"sAMOTA {name} {c}", cfg.samota_points)
-                    sam = samota_scores(
-                        {s: _as_3d(scored[s], calibs[s]) for s in seqs}, CLASS_RULES[c], cfg, on_point
-                    )
-                    for key, value in sam.items():
-                        per_cls[c][key]["sAMOTA"] = value
+                    own = cfg.samota_protocol == "ab3dmot"  # its own overlaps from the rows
+                    sam_in = {s: scored[s] if own else _as_3d(scored[s], calibs[s]) for s in seqs}
+                    per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], cfg, on_point)
             details[name] = per_cls
 
-    return _result(cfg, seqs, names, details, warnings)
+    return _result(cfg, seqs, names, details, warnings, scope)
 
 
 def _as_3d(scored: ScoredSequence, calib: Calib) -> ScoredSequence:
@@ -188,11 +287,9 @@ def _as_3d(scored: ScoredSequence, calib: Calib) -> ScoredSequence:
     return scored_sequence(scored.seq, scored.num_frames, "3d", scored.gt, scored.trk, calib)
 
 
-def _tracker_rows(path: Path, num_frames: int, warnings: list[str], name: str) -> TrackRows:
-    if path.is_file():
-        return read_tracking_file(path, num_frames)
-    warnings.append(f"tracker {name}: no {path.name} in {path.parent}; counted as an empty result")
-    return empty_rows(path)
+def _tracker_rows(path: Path, num_frames: int) -> TrackRows:
+    """A result file's rows; none for a missing file (allowed by :func:`missing_results`)."""
+    return read_tracking_file(path, num_frames) if path.is_file() else empty_rows(path)
 
 
 def _result(
@@ -201,6 +298,7 @@ def _result(
     names: list[str],
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]],
     warnings: list[str],
+    scope: str,
 ) -> EvalResult:
     summary: dict[str, dict[str, dict[str, float]]] = {}
     per_sequence: dict[str, dict[str, dict[str, dict[str, float]]]] = {}
@@ -209,28 +307,20 @@ def _result(
         summary[name], per_sequence[name], curves[name] = {}, {}, {}
         for c in cfg.classes:
             d = details[name][c]
-            summary[name][c] = summarise(d[COMBINED])
+            summary[name][c] = summarise(d[COMBINED]) | _counts(d[COMBINED])
             per_sequence[name][c] = {s: summarise(d[s]) | _counts(d[s]) for s in seqs}
             if "HOTA" in d[COMBINED]:
                 hota = d[COMBINED]["HOTA"]
                 curves[name][c] = {"alpha": [float(a) for a in trackeval.metrics.HOTA().array_labels]}
                 curves[name][c].update({f: [float(v) for v in hota[f]] for f in CURVE_FIELDS})
-    return EvalResult(cfg, tuple(seqs), tuple(names), summary, per_sequence, curves, details, tuple(warnings))
+    return EvalResult(
+        cfg, tuple(seqs), tuple(names), summary, per_sequence, curves, details, tuple(warnings), scope
+    )
 
 
-def _counts(res: dict[str, dict[str, Any]]) -> dict[str, float]:
-    """Boxes scored after preprocessing, from whichever metric ran."""
-    if "CLEAR" in res:
-        c = res["CLEAR"]
-        return {"GT_Dets": int(c["CLR_TP"] + c["CLR_FN"]), "Dets": int(c["CLR_TP"] + c["CLR_FP"])}
-    if "HOTA" in res:
-        h = res["HOTA"]
-        tp = h["HOTA_TP"][0]
-        return {"GT_Dets": int(tp + h["HOTA_FN"][0]), "Dets": int(tp + h["HOTA_FP"][0])}
-    if "Identity" in res:
-        i = res["Identity"]
-        return {"GT_Dets": int(i["IDTP"] + i["IDFN"]), "Dets": int(i["IDTP"] + i["IDFP"])}
-    return {}
+def _counts(res: dict[str, dict[str, Any]]) -> dict[str, int]:
+    """TrackEval's Count fields: tracker and ground-truth boxes and ids after preprocessing."""
+    return {f: int(res["Count"][f]) for f in COUNT_FIELDS}
 
 
 @contextlib.contextmanager
@@ -249,3 +339,44 @@ def _ticker(bar: Progress | None, label: str, total: int) -> Callable[[], None]:
         return lambda: None
     task = bar.add_task(label, total=total)
     return lambda: bar.advance(task)
+
+
+def evaluate_units(
+    gt_root: Path,
+    trackers_dir: Path,
+    sequences: list[str],
+    window: int,
+    sim: str = "2d",
+    classes: tuple[str, ...] = ("car", "pedestrian"),
+    trackers: list[str] | None = None,
+    allow_missing: bool = False,
+) -> tuple[list[str], dict[str, dict[str, list[dict[str, Any]]]]]:
+    """TrackEval's HOTA results of frame windows, the bootstrap's units when sequences are few.
+
+    Each sequence is preprocessed as :func:`evaluate` does, then cut into windows of about ``window``
+    frames (:func:`dft_bench.eval.bootstrap.frame_windows`), each window scored as a sequence of its own.
+    Returns the unit names (``SSSS[start:stop]``, sequence then window order) and
+    ``{tracker: {class: [HOTA result dict per unit]}}`` in that order. Result files are found and checked
+    as in :func:`evaluate`."""
+    cfg = EvalConfig(sim=sim, classes=tuple(classes), metrics=("hota",))
+    root = TrackingRoot(gt_root)
+    folders = list_trackers(Path(trackers_dir), trackers)
+    names = list(folders)
+    seqs, scope = choose_sequences(root, sequences, folders)
+    missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
+    lengths = sequence_lengths(root, seqs)
+    gt_rows = {s: read_tracking_file(root.label_path(s), lengths[s]) for s in seqs}
+    calibs = {s: root.calib(s) for s in seqs} if cfg.sim != "2d" else {}
+    hota = trackeval.metrics.HOTA()
+    windows = {s: frame_windows(lengths[s], window) for s in seqs}
+    units = [f"{s}[{a}:{b}]" for s in seqs for a, b in windows[s]]
+    out: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for name in names:
+        out[name] = {c: [] for c in cfg.classes}
+        for s in seqs:
+            trk = _tracker_rows(folders[name] / f"{s}.txt", lengths[s])
+            scored = scored_sequence(s, lengths[s], cfg.sim, gt_rows[s], trk, calibs.get(s))
+            datas = preprocess_sequence(scored, [CLASS_RULES[c] for c in cfg.classes], cfg)
+            for c, data in zip(cfg.classes, datas, strict=True):
+                out[name][c] += [_eval_sequence(hota, window_data(data, a, b)) for a, b in windows[s]]
+    return units, out
