@@ -1,4 +1,4 @@
-"""Hard-set time against the I/O floor: reading and writing every scan, nothing else (target <= 3x).
+"""Hard-set time against the I/O floor: reading and writing every scan, nothing else (target <= 2x).
 
     .venv/bin/python benchmarks/bench_hardset.py [--root ROOT --seqs 16,17] [--frames 30] [--repeats 5]
                                                  [--workers 2] [--discard]
@@ -100,7 +100,7 @@ def main() -> None:
                 cpu_text = f", CPU {1000 * cpu / scans:.1f} ms/scan" if name != "multi" else ""
                 print(f"{label:<38} {wall:.3f} s  wall {1000 * wall / scans:.1f} ms/scan{cpu_text}")
         print(f"ratio hard set / I/O floor (1 worker): wall {med('hard', 0) / med('floor', 0):.2f}x, "
-              f"CPU {med('hard', 1) / med('floor', 1):.2f}x (target <= 3x)")
+              f"CPU {med('hard', 1) / med('floor', 1):.2f}x (target <= 2x)")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
-from dft_cli import gtdb_cmd
+from dft_cli import augment_cmd, gtdb_cmd
 from test_augment_steps import assert_pair_invariants
 from typer.testing import CliRunner
 
@@ -33,6 +33,7 @@ CONFIG = AugmentConfig(steps=(ANY_DIFFICULTY, RandomFlip(), RandomRotation()))
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 app.callback()(lambda: None)
 gtdb_cmd.register(app)
+augment_cmd.register(app)
 runner = CliRunner()
 
 
@@ -145,6 +146,12 @@ def test_cli(world: tuple[Path, Path], kitti_object: Path, tmp_path: Path) -> No
     ]
     png = (tmp_path / "prev" / "000000.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and not (tmp_path / "prev" / "000001.png").exists()
+    assert sorted(p.name for p in (tmp_path / "prev").iterdir()) == ["000000.pdf", "000000.png"]
+    from PIL import Image  # an independent PNG reader: 200 dpi, two panels (whole view and zoom)
+
+    with Image.open(tmp_path / "prev" / "000000.png") as im:
+        assert round(im.info["dpi"][0]) == 200 and im.size == (2600, 1520)
+    assert (tmp_path / "prev" / "000000.pdf").read_bytes()[:5] == b"%PDF-"
     r = runner.invoke(app, ["augment", str(root), str(tmp_path / "nodb"), str(tmp_path / "bad")], env=env)
     assert r.exit_code == 2 and "not a GT database" in r.output
     r = runner.invoke(

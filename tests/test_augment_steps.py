@@ -22,6 +22,7 @@ from dft_data.augment import (
     RandomFlip,
     RandomRotation,
     RandomScaling,
+    accept_sampled,
     flip_x,
     ground_heights,
     load_augmented,
@@ -480,3 +481,129 @@ def test_nothing_to_paste_and_empty_scene(db: GTDatabase) -> None:
     assert out.track_ids1.min() == 0
     np.testing.assert_allclose(out.boxes2[:, 5], out.boxes1[:, 5])
     assert_pair_invariants(out)
+
+
+def _car(x: float, y: float, yaw: float = 0.0) -> list[float]:
+    return [x, y, GROUND_Z + 0.75, 4.0, 1.7, 1.5, yaw]
+
+
+def test_accept_sampled_openpcdet_rule() -> None:
+    scene = np.array([_car(10.0, 0.0)])
+    cand = np.array(
+        [
+            _car(12.0, 1.0),  # overlaps the scene car: dropped
+            _car(20.0, 0.0),  # free: kept
+            _car(30.0, 0.0),  # overlaps the next one of its own group: both dropped, none moved
+            _car(31.0, 0.5, 0.3),
+            _car(20.5, 1.0),  # second group, overlaps kept candidate 1: dropped
+            _car(30.5, 0.0),  # second group, overlaps only dropped candidates 2 and 3: kept
+            _car(14.0, 0.0),  # touches the scene car edge to edge (intersection 0): kept
+            _car(40.0, 0.0),  # free at t-1, but its t box hits the scene's t box: dropped
+        ]
+    )
+    groups = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    at_t = cand.copy()
+    scene_t = np.vstack([scene, _car(40.0, 3.0)])
+    at_t[7, 1] = 2.0
+    kept = accept_sampled(cand, at_t, scene, scene_t, groups)
+    assert kept.tolist() == [1, 5, 6]
+    # The candidates' own overlaps count in either frame: moved together at t, 1 and 6 now collide.
+    at_t[6] = _car(21.0, 0.0)
+    assert accept_sampled(cand, at_t, scene, scene_t, groups).tolist() == [1, 5]
+    assert accept_sampled(cand[:0], at_t[:0], scene, scene_t, groups[:0]).tolist() == []
+    assert accept_sampled(cand[:2], cand[:2], np.zeros((0, 7)), np.zeros((0, 7)), [0, 0]).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="ordered"):
+        accept_sampled(cand, cand, scene, scene, groups[::-1])
+
+
+def _two_car_db(path: Path) -> GTDatabase:
+    """Two Car objects: row 0 at (10.5, 0.5) (over the scene car of :func:`_one_car_pair`), row 1 free."""
+    boxes = np.array([_car(10.5, 0.5, 0.1), _car(25.0, -6.0, -0.7)])
+    local = np.array([[1.0, 0.2, 0.1, 0.5], [-1.2, -0.3, -0.2, 0.25], [0.3, 0.6, 0.4, 0.75]] * 2)
+    objects = pd.DataFrame(
+        {"class": ["Car", "Car"], "difficulty": np.array([0, 0], dtype=np.int8), "num_points": [3, 3]}
+    )
+    objects["offset"] = [0, 3]
+    objects["source"], objects["seq"], objects["frame"], objects["track_id"] = "object", "", [0, 1], -1
+    for i, c in enumerate(BOX_COLUMNS):
+        objects[c] = boxes[:, i]
+    for c in ("truncated", "alpha", "x1", "y1", "x2", "y2"):
+        objects[c] = 0.0
+    objects["occluded"] = 0
+    write_gtdb(path, objects, local.astype(np.float32), None, "object", path)
+    return GTDatabase.open(path)
+
+
+def test_original_placement_keeps_database_box_and_drops_collisions(tmp_path: Path) -> None:
+    db = _two_car_db(tmp_path / "db")
+    scene = np.array([_car(10.0, 0.0)])
+    pair = make_pair().with_(
+        boxes1=scene,
+        boxes2=transform_boxes(EGO, scene),
+        track_ids1=[3],
+        track_ids2=[3],
+        classes1=["Van"],
+        classes2=["Van"],
+    )
+    still = (ClassMotion("Car", (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)),)
+    cfg = GTSampling(groups=(("Car", 3),), min_points=3, placement="original", ground=False, motions=still)
+    out = GTSampler(cfg, db)(pair, np.random.default_rng(0))
+    assert out.pasted1 is not None and int(out.pasted1.sum()) == 1
+    np.testing.assert_array_equal(out.boxes1[out.pasted1][0], db.boxes([1])[0])
+    np.testing.assert_allclose(out.boxes2[out.pasted2], transform_boxes(EGO, db.boxes([1])), atol=1e-12)
+    pose = box_poses(db.boxes([1]))[0]
+    pasted = out.points1[-3:, :3].astype(np.float64)
+    np.testing.assert_allclose(pasted, db.points(1)[:, :3] @ pose[:3, :3].T + pose[:3, 3], atol=1e-5)
+    np.testing.assert_array_equal(out.points1[-3:, 3], db.points(1)[:, 3])
+
+
+def _occlusion_reference(
+    scene: np.ndarray, pasted: np.ndarray, owner: np.ndarray, az: float, el: float, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force of the occlusion rule: cells from numpy's arctan2, every pair of points compared."""
+
+    def cell(xyz: np.ndarray) -> np.ndarray:
+        a = np.floor((np.arctan2(xyz[:, 1], xyz[:, 0]) + np.pi) / np.deg2rad(az))
+        e = np.floor((np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])) + np.pi / 2) / np.deg2rad(el))
+        return a.astype(np.int64) * 100_000 + e.astype(np.int64)
+
+    cs, cp = cell(scene), cell(pasted)
+    rs, rp = np.linalg.norm(scene, axis=1), np.linalg.norm(pasted, axis=1)
+    same_sp = cs[:, None] == cp[None, :]
+    same_pp = (cp[:, None] == cp[None, :]) & (owner[:, None] != owner[None, :])
+    nearest_scene = np.where(same_sp, rs[:, None], np.inf).min(axis=0, initial=np.inf)
+    nearest_other = np.where(same_pp, rp[None, :], np.inf).min(axis=1, initial=np.inf)
+    keep_p = rp <= np.minimum(nearest_scene, nearest_other) + tol
+    nearest_visible = np.where(same_sp & keep_p[None, :], rp[None, :], np.inf).min(axis=1, initial=np.inf)
+    return rs <= nearest_visible + tol, keep_p
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([(0.2, 0.45), (1.0, 2.0)]), st.booleans())
+def test_occlusion_matches_brute_force(seed: int, cells: tuple[float, float], wrap: bool) -> None:
+    """Scene and pasted points crowded into a few degrees (across azimuth +-180 deg when ``wrap``), so
+    many share cells; the sector prefilter of the scene must not change a single answer."""
+    rng = np.random.default_rng(seed)
+    centre = np.pi if wrap else rng.uniform(-3, 3)
+
+    def cloud(n: int, r: tuple[float, float]) -> np.ndarray:
+        az = centre + rng.uniform(-0.05, 0.05, n)
+        el = rng.uniform(-0.08, 0.02, n)
+        d = rng.uniform(*r, n)
+        return np.column_stack([d * np.cos(el) * np.cos(az), d * np.cos(el) * np.sin(az), d * np.sin(el)])
+
+    far = rng.uniform(-60, 60, (200, 3))  # elsewhere: in no pasted cell
+    scene = np.vstack([cloud(400, (3.0, 60.0)), far, np.zeros((1, 3))])
+    pasted = cloud(150, (5.0, 40.0))
+    owner = rng.integers(-1, 3, len(pasted)) * 7
+    az, el = cells
+    ks, kp = occlusion_keep(scene, pasted, owner, az, el, 0.3)
+    ref_s, ref_p = _occlusion_reference(scene, pasted, owner, az, el, 0.3)
+    np.testing.assert_array_equal(kp, ref_p)
+    np.testing.assert_array_equal(ks, ref_s)
+    near_keys, near_r = range_cells(scene, az, el, near=pasted)
+    all_keys, all_r = range_cells(scene, az, el)
+    shared = np.isin(all_keys, range_cells(pasted, az, el)[0])
+    np.testing.assert_array_equal(near_keys[shared], all_keys[shared])
+    np.testing.assert_array_equal(near_r[shared], all_r[shared])
+    assert (near_keys[~shared] == -1).sum() > 0 and ((near_keys == -1) == np.isinf(near_r)).all()

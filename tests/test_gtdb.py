@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from dft_data.errors import DftInputError
 from dft_data.geometry import SE3, box_poses, points_in_boxes, transform_boxes
 from dft_data.gtdb import GTDatabase, build_gtdb, cut_objects, kitti_difficulty
+from dft_data.gtdb.database import OBJECT_COLUMNS, PAIR_COLUMNS, STRING, write_gtdb
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, write_tracking_labels
 from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
@@ -167,8 +168,8 @@ def test_tracking_database_pairs(kitti_tracking: Path, tmp_path: Path) -> None:
 def test_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(DftInputError, match="not a GT database"):
         GTDatabase.open(tmp_path)
-    (tmp_path / "objects.parquet").write_bytes(b"not parquet")
-    with pytest.raises(DftInputError, match="objects.parquet"):
+    (tmp_path / "objects.npz").write_bytes(b"not a zip")
+    with pytest.raises(DftInputError, match="objects.npz"):
         GTDatabase.open(tmp_path)
     empty = tmp_path / "empty" / "training" / "label_2"
     empty.mkdir(parents=True)
@@ -199,3 +200,92 @@ def test_object_frame_without_labels_is_reported(kitti_object: Path, tmp_path: P
             (base / part / name).write_bytes((kitti_object / "training" / part / name).read_bytes())
     db = build_gtdb(tmp_path / "obj", tmp_path / "db", "object", progress=False)
     assert db.objects["frame"].tolist() == [0] and db.skipped == ("frame 000002: no labels",)
+
+
+def _hand_tables() -> tuple[pd.DataFrame, np.ndarray, pd.DataFrame]:
+    """Two objects of a tracking database (3 and 2 points) and the pair between them."""
+    objects = pd.DataFrame(
+        {
+            "class": ["Car", "Pedestrian"],
+            "difficulty": np.array([0, -1], dtype=np.int8),
+            "num_points": [3, 2],
+            "offset": [0, 3],
+            "source": ["tracking", "tracking"],
+            "seq": ["0007", "0007"],
+            "frame": [4, 5],
+            "track_id": [2, 2],
+            **{c: [0.5 + i, -1.25 * i] for i, c in enumerate(("x", "y", "z", "l", "w", "h", "yaw"))},
+            "truncated": [0.0, 2.0],
+            "occluded": [1, 3],
+            "alpha": [0.1, -3.0],
+            "x1": [1.5, 2.5],
+            "y1": [3.5, 4.5],
+            "x2": [10.0, 20.0],
+            "y2": [30.0, 40.0],
+        }
+    )
+    points = np.arange(20, dtype=np.float32).reshape(5, 4) / 7
+    pairs = pd.DataFrame(
+        {
+            "seq": ["0007"],
+            "track_id": [2],
+            "frame_tm1": [4],
+            "frame_t": [5],
+            "entry_tm1": [0],
+            "entry_t": [1],
+            "dx": [1.0 / 3],
+            "dy": [-0.25],
+            "dz": [0.0],
+            "dyaw": [0.125],
+            "ego_known": [True],
+        }
+    )
+    return objects, points, pairs
+
+
+def test_tables_round_trip_typed(tmp_path: Path) -> None:
+    objects, points, pairs = _hand_tables()
+    write_gtdb(tmp_path / "db", objects, points, pairs, "tracking", "/nowhere")
+    db = GTDatabase.open(tmp_path / "db")
+    for table, schema, src in ((db.objects, OBJECT_COLUMNS, objects), (db.pairs, PAIR_COLUMNS, pairs)):
+        assert table is not None and list(table.columns) == list(schema)
+        for c, t in schema.items():
+            got = table[c].to_numpy()
+            if t == STRING:
+                assert got.tolist() == src[c].tolist()
+            else:
+                assert got.dtype == t, c
+                np.testing.assert_array_equal(got, src[c].to_numpy(dtype=t))
+    with np.load(tmp_path / "db" / "objects.npz", allow_pickle=False) as z:
+        assert z["class"].dtype == np.dtype("<U10") and z["seq"].dtype == np.dtype("<U4")
+    np.testing.assert_array_equal(db.points(1), points[3:5])
+    assert db.source == "tracking" and db.select("Car").tolist() == [0]
+    # The same tables give the same bytes; a database without pairs removes a stale pairs file.
+    first = (tmp_path / "db" / "objects.npz").read_bytes()
+    write_gtdb(tmp_path / "db", db.objects, points, None, "tracking", "/nowhere")
+    assert (tmp_path / "db" / "objects.npz").read_bytes() == first
+    assert GTDatabase.open(tmp_path / "db").pairs is None
+
+
+def test_corrupt_tables_name_the_file(tmp_path: Path) -> None:
+    objects, points, pairs = _hand_tables()
+    db = tmp_path / "db"
+    write_gtdb(db, objects, points, pairs, "tracking", "/nowhere")
+    with np.load(db / "pairs.npz", allow_pickle=False) as z:
+        cols = {c: z[c] for c in z.files}
+    cases = {
+        "missing columns: dyaw": {c: a for c, a in cols.items() if c != "dyaw"},
+        "column 'frame_t' has dtype float64, expected int64": {**cols, "frame_t": cols["frame_t"] * 1.0},
+        "column 'seq' has dtype int64, expected unicode": {**cols, "seq": np.array([7])},
+        "not 1-D arrays of one length": {**cols, "dx": np.zeros(2)},
+        "cannot read": {**cols, "dx": np.array([None], dtype=object)},
+    }
+    for message, arrays in cases.items():
+        np.savez(db / "pairs.npz", **arrays)
+        with pytest.raises(DftInputError, match=message) as err:
+            GTDatabase.open(db)
+        assert err.value.path == db / "pairs.npz"
+    (db / "objects.npz").write_bytes((db / "objects.npz").read_bytes()[:100])
+    with pytest.raises(DftInputError, match="cannot read the GT database table") as err:
+        GTDatabase.open(db)
+    assert err.value.path == db / "objects.npz"

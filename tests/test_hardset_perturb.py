@@ -11,6 +11,7 @@ from scipy import stats
 
 from dft_data.geometry import (
     bev_intersection,
+    box_motion,
     camera_to_lidar_boxes,
     points_in_boxes,
     points_in_boxes_mask,
@@ -236,6 +237,53 @@ def test_move_points_leaves_unmoved_boxes_alone() -> None:
     pts = np.concatenate([_cloud(rng, b, 50) for b in boxes])
     out = move_points(pts, boxes, boxes.copy(), 0.05)
     assert out.moved == 0 and out.removed == 0 and np.array_equal(out.points, pts)
+    shifted = boxes + [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # both move 0.3 m along x, 1 m apart: no drops
+    out = move_points(pts, boxes, shifted, 0.05)
+    assert out.moved == 100 and out.removed == 0
+    np.testing.assert_allclose(out.points[:, 0], pts[:, 0] + 0.3, atol=1e-5)
+    np.testing.assert_allclose(out.points[:, 1:], pts[:, 1:], atol=1e-6)
+
+
+def _move_reference(
+    points: np.ndarray, old: np.ndarray, new: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """move_points without a broad phase: every point tested against every box, box by box."""
+    grow = np.array([0.0, 0.0, 0.0, 2 * margin, 2 * margin, 0.0, 0.0])
+    pts = points.astype(np.float32).copy()
+    owner = points_in_boxes(pts, old + grow)
+    for j in range(len(old)):
+        if (old[j] != new[j]).any():
+            m = owner == j
+            motion = box_motion(old[j], new[j])
+            pts[m, :3] = motion.transform_from(pts[m, :3].astype(np.float64))
+    keep = np.ones(len(pts), dtype=bool)
+    for k in range(len(new)):
+        inside = points_in_boxes(pts, (new + grow)[k : k + 1]) == 0
+        keep &= ~(inside & (owner != k))
+    return pts[keep], keep
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([0.0, 0.05]), st.floats(0.0, 1.0), st.sampled_from([0, 3000]))
+def test_move_points_matches_brute_force(seed: int, margin: float, gap: float, n_scene: int) -> None:
+    """With a scene, moved boxes land on its points (some are dropped); without one and with a gap, the
+    objects usually move clear of each other (nothing dropped): both ways through the output assembly."""
+    rng = np.random.default_rng(seed)
+    boxes = _boxes_grid(rng, 5, gap=gap)
+    scene = np.column_stack(
+        [rng.uniform(0, 25, (n_scene, 2)), rng.uniform(-1.7, 0.5, n_scene), rng.random(n_scene)]
+    )
+    pts = np.concatenate([*(_cloud(rng, b, 100) for b in boxes), scene.astype(np.float32)])
+    pts = pts[rng.permutation(len(pts))]
+    targets = rng.random(5) < 0.8
+    moved = perturb_frame(boxes, targets, rng, HardsetConfig(max_trans=1.5, max_yaw_deg=30.0)).boxes
+    out = move_points(pts, boxes, moved, margin)
+    ref, keep = _move_reference(pts, boxes, moved, margin)
+    np.testing.assert_array_equal(out.kept, keep)
+    np.testing.assert_allclose(out.points, ref, atol=1e-5)
+    # Points outside every box before and after come through bit for bit, in order.
+    fixed = keep & (points_in_boxes(pts, boxes, margin) < 0)
+    assert np.array_equal(out.points[fixed[keep]], pts[fixed])
 
 
 def test_truncation_levels_follow_the_measured_share() -> None:

@@ -21,7 +21,7 @@ from dft_data.augment.global_steps import (
     rotate_z,
     scale,
 )
-from dft_data.augment.gt_sampling import GTSampler, accept_greedy, ground_heights
+from dft_data.augment.gt_sampling import GTSampler, accept_sampled, ground_heights
 from dft_data.augment.io import AugmentedDataset, load_augmented, sample_path, write_augmented
 from dft_data.augment.occlusion import occlusion_keep, occlusion_masks, range_cells
 from dft_data.augment.sample import AugmentedPair
@@ -39,7 +39,7 @@ __all__ = [
     "RandomRotation",
     "RandomScaling",
     "StepConfig",
-    "accept_greedy",
+    "accept_sampled",
     "apply_map",
     "build_step",
     "flip_x",

@@ -51,12 +51,15 @@ class GTSampling:
 
     groups: (class, target) pairs; a class gets ``target`` minus the objects of that class already in
     frame t-1. Database objects need ``min_points`` points and a difficulty in ``difficulties``
-    (0 easy, 1 moderate, 2 hard, -1 unknown). ``placement``: the object's ``original`` box, or a
-    random ``azimuth`` about the sensor's z axis in ``azimuth_range_deg`` (range and viewing angle
-    kept). ``motion``: ``random`` draws from ``motions`` (per class, ``FALLBACK_MOTION`` for others);
-    ``database`` replays a real consecutive-frame motion and the frame-t points of a tracking-source
-    database. ``ground``: put the box bottom at the ``ground_percentile`` of z of frame t-1's points
-    within ``ground_margin_m`` of the footprint's circumscribed circle (kept when fewer than
+    (0 easy, 1 moderate, 2 hard, -1 unknown). ``placement``: ``original`` (default, OpenPCDet's
+    gt_sampling) keeps the database box where it was cut, in the database frame's lidar coordinates;
+    ``azimuth`` rotates it about the sensor's z axis by a random angle in ``azimuth_range_deg`` (range
+    and viewing angle kept). In both, a sampled box that collides with a box of the pair or another
+    sample is dropped, not moved (:func:`dft_data.augment.gt_sampling.accept_sampled`). ``motion``:
+    ``random`` draws from ``motions`` (per class, ``FALLBACK_MOTION`` for others); ``database`` replays
+    a real consecutive-frame motion and the frame-t points of a tracking-source database. ``ground``:
+    put the box bottom at the ``ground_percentile`` of z of frame t-1's points within
+    ``ground_margin_m`` of the footprint's circumscribed circle (kept when fewer than
     ``ground_min_points``). ``occlusion``: through a range image (``range_az_deg`` x ``range_el_deg``
     cells) drop scene points behind a pasted object and pasted points behind anything nearer by more
     than ``occlusion_tolerance_m``; an object left with fewer than ``min_points`` visible points at t-1
@@ -67,7 +70,7 @@ class GTSampling:
     groups: tuple[tuple[str, int], ...] = (("Car", 20), ("Pedestrian", 15), ("Cyclist", 15))
     min_points: int = 5
     difficulties: tuple[int, ...] = (0, 1, 2)
-    placement: Placement = "azimuth"
+    placement: Placement = "original"
     azimuth_range_deg: tuple[float, float] = (-180.0, 180.0)
     motion: MotionSource = "random"
     motions: tuple[ClassMotion, ...] = DEFAULT_MOTIONS

@@ -3,8 +3,10 @@
 For each sampled object: a box at t-1 (its original box, or that box rotated about the sensor's z axis,
 which keeps range and viewing angle), its bottom on the scene's ground, a rigid motion to t (random
 ranges per class, or a real consecutive-frame motion of a tracking database), and the box at t through
-the pair's ego motion, so "the same place" means the same place in the world. Candidates overlapping
-(rotated BEV intersection > 0) any box of either frame or an accepted candidate are dropped. Scene
+the pair's ego motion, so "the same place" means the same place in the world. Collisions follow
+OpenPCDet's gt_sampling (:func:`accept_sampled`): class group by class group, a candidate whose box
+overlaps (rotated BEV intersection > 0) a box of the same frame, one kept from an earlier group or
+another candidate of its own group is dropped, never moved. Scene
 points inside pasted boxes are removed; pasted points of t-1 get the exact box-transformation flow
 ``lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1) @ p``; pasted objects get fresh track ids, the same in
 both frames.
@@ -99,13 +101,17 @@ def _grid_lookup(
     return out
 
 
-def box_index(points: NDArray[np.floating], boxes: NDArray[np.float64]) -> NDArray[np.int32]:
+def box_index(
+    points: NDArray[np.floating], boxes: NDArray[np.float64], near: NDArray[np.bool_] | None = None
+) -> NDArray[np.int32]:
     """:func:`dft_data.geometry.points_in_boxes` of points (N, >=3) in boxes (A, 7), run only on the
-    points near a box (:func:`near_mask`)."""
+    points near a box (:func:`near_mask`, or ``near`` (N,) when given: any superset of the points within
+    the boxes' bounding circles)."""
     idx = np.full(len(points), -1, dtype=np.int32)
     if len(boxes) == 0:
         return idx
-    near = near_mask(points, boxes[:, :2], 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 1e-6)
+    if near is None:
+        near = near_mask(points, boxes[:, :2], 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 1e-6)
     idx[near] = points_in_boxes(np.asarray(points)[near], boxes)
     return idx
 
@@ -116,65 +122,97 @@ def ground_heights(
     radii: NDArray[np.floating],
     percentile: float = 10.0,
     min_points: int = 20,
+    near: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """Ground height (K,) under K places: the ``percentile`` (lower rank) of z of the points (N, >=3)
-    within ``radii`` (K,) of ``centres`` (K, 2) in BEV; NaN where fewer than ``min_points`` points."""
+    within ``radii`` (K,) of ``centres`` (K, 2) in BEV; NaN where fewer than ``min_points`` points.
+    ``near`` (N,): any superset of the points within the disks (e.g. their :func:`near_mask`)."""
     pts = np.asarray(points)
     c = np.ascontiguousarray(np.asarray(centres, dtype=np.float64).reshape(-1, 2))
     r = np.ascontiguousarray(np.asarray(radii, dtype=np.float64).reshape(-1))
     if len(c) == 0:
         return np.zeros(0)
-    xyz = np.ascontiguousarray(pts[near_mask(pts, c, r), :3], dtype=np.float64)
+    if near is None:
+        near = near_mask(pts, c, r)
+    xyz = np.ascontiguousarray(pts[near, :3], dtype=np.float64)
     return _ground_z_kernel(xyz, c, r, float(percentile) / 100.0, int(min_points))
 
 
-def accept_greedy(
+def accept_sampled(
     boxes1: NDArray[np.float64],
     boxes2: NDArray[np.float64],
     scene1: NDArray[np.float64],
     scene2: NDArray[np.float64],
+    groups: NDArray[np.integer],
 ) -> NDArray[np.int64]:
-    """Indices of the candidates kept, in order: candidate i (boxes (K, 7) at t-1 and t) is kept when its
-    boxes do not overlap (BEV intersection > 0) any scene box of the same frame (M1, 7) / (M2, 7) or
-    a candidate kept before it."""
+    """Indices of the candidates kept (ascending), by OpenPCDet's gt_sampling collision rule.
+
+    Candidates (K,) have boxes (K, 7) at t-1 and t and a sample group ``groups`` (K,) (non-decreasing:
+    one group per class, in the order the groups are sampled). Group by group, a candidate is kept when
+    its boxes overlap (BEV intersection > 0, the same test as BEV IoU > 0) no existing box of the same
+    frame (the scene's (M1, 7) / (M2, 7) and the candidates kept from earlier groups) and no other
+    candidate of its own group; colliding candidates are dropped, all of them, never moved.
+    """
     k = len(boxes1)
+    g = np.asarray(groups).reshape(-1)
+    if len(g) != k or len(boxes2) != k:
+        raise ValueError("boxes1, boxes2 and groups must have one row per candidate")
     if k == 0:
         return np.zeros(0, dtype=np.int64)
+    if (np.diff(g) < 0).any():
+        raise ValueError("candidates must be ordered by sample group")
     ok = np.ones(k, dtype=bool)
     if len(scene1):
         ok &= ~(bev_intersection(boxes1, scene1) > 0).any(axis=1)
     if len(scene2):
         ok &= ~(bev_intersection(boxes2, scene2) > 0).any(axis=1)
     clash = (bev_intersection(boxes1, boxes1) > 0) | (bev_intersection(boxes2, boxes2) > 0)
-    kept: list[int] = []
-    for i in np.flatnonzero(ok):
-        if not clash[i, kept].any():
-            kept.append(int(i))
-    return np.asarray(kept, dtype=np.int64)
+    np.fill_diagonal(clash, False)
+    kept = np.zeros(k, dtype=bool)
+    for grp in np.unique(g):
+        mine = g == grp
+        kept |= mine & ok & ~(clash[:, mine].any(axis=1)) & ~(clash[:, kept].any(axis=1))
+    return np.flatnonzero(kept).astype(np.int64)
 
 
+@numba.njit(cache=True)
 def _transform_local(
     local: NDArray[np.float32], owner: NDArray[np.int64], poses: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """Box-local points (P, >=3) of boxes ``owner`` (P,) into the lidar frame with ``poses`` (A, 4, 4)."""
-    r = poses[owner, :3, :3]
-    return np.einsum("pij,pj->pi", r, local[:, :3].astype(np.float64)) + poses[owner, :3, 3]
+    out = np.empty((local.shape[0], 3))
+    for i in range(local.shape[0]):
+        m = poses[owner[i]]
+        x, y, z = float(local[i, 0]), float(local[i, 1]), float(local[i, 2])
+        for r in range(3):
+            out[i, r] = m[r, 0] * x + m[r, 1] * y + m[r, 2] * z + m[r, 3]
+    return out
 
 
 def _keep_append(base: NDArray[Any], keep: NDArray[np.bool_], new: NDArray[Any]) -> NDArray[Any]:
     """``concatenate([base[keep], new])`` in one allocation."""
     n = int(np.count_nonzero(keep))
     out = np.empty((n + len(new), *base.shape[1:]), dtype=base.dtype)
-    np.compress(keep, base, axis=0, out=out[:n])
+    if base.ndim == 2 and base.flags.c_contiguous:
+        # Each row as one void scalar: a 1-D boolean index copies rows faster than a 2-D compress.
+        row = np.dtype((np.void, base.dtype.itemsize * base.shape[1]))
+        out.view(row).reshape(-1)[:n] = base.view(row).reshape(-1)[keep]
+    else:
+        np.compress(keep, base, axis=0, out=out[:n])
     out[n:] = new
     return out
 
 
+def _alive(sel: NDArray[np.int64], n: int) -> NDArray[np.bool_]:
+    """(n + 1,) True at ``sel``; the last entry (False) answers an index of -1."""
+    alive = np.zeros(n + 1, dtype=bool)
+    alive[sel] = True
+    return alive
+
+
 def _outside(idx: NDArray[np.int32], sel: NDArray[np.int64], n: int) -> NDArray[np.bool_]:
     """Points whose box index ``idx`` (N,) (into n boxes, -1 none) is not one of the boxes ``sel``."""
-    alive = np.zeros(n + 1, dtype=bool)  # the last entry answers idx == -1
-    alive[sel] = True
-    return ~alive[idx]
+    return ~_alive(sel, n)[idx]
 
 
 def _boxes_at_t(b1: NDArray[np.float64], motion: NDArray[np.float64], ego: SE3) -> NDArray[np.float64]:
@@ -189,14 +227,41 @@ def _boxes_at_t(b1: NDArray[np.float64], motion: NDArray[np.float64], ego: SE3) 
 
 @dataclass(frozen=True)
 class _Candidates:
-    """K sampled objects: database rows whose points go into frame t-1 / t, classes, source boxes (K, 7)
-    and motion (K, 4) ``dx dy dz dyaw`` in the t-1 box frame."""
+    """K sampled objects: database rows whose points go into frame t-1 / t, classes, sample groups
+    (index into the config's groups), source boxes (K, 7) and motion (K, 4) ``dx dy dz dyaw`` in the
+    t-1 box frame."""
 
     entry1: NDArray[np.int64]
     entry2: NDArray[np.int64]
     classes: NDArray[np.str_]
+    groups: NDArray[np.int64]
     boxes: NDArray[np.float64]
     motion: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Placed:
+    """Points of A placed candidates: box-local points of t-1 (P1, 4) and their owner (P1,) (0..A-1), those
+    points in the lidar frame at t-1 and carried to t (P1, 3), and the frame-t points (P2, 4), (P2,),
+    (P2, 3) likewise."""
+
+    local1: NDArray[np.float32]
+    own1: NDArray[np.int64]
+    p1: NDArray[np.float64]
+    p1_at_t: NDArray[np.float64]
+    local2: NDArray[np.float32]
+    own2: NDArray[np.int64]
+    p2: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Occlusion:
+    """Occlusion of the final selection: frame t-1's :func:`occlusion_masks` (scene (N1,), placed points
+    (P1,)) and the :func:`range_cells` of frame t's scan (near the placed points only) and placed points."""
+
+    masks1: tuple[NDArray[np.bool_], NDArray[np.bool_]]
+    scene2: tuple[NDArray[np.int64], NDArray[np.float64]]
+    pasted2: tuple[NDArray[np.int64], NDArray[np.float64]]
 
 
 class GTSampler:
@@ -227,19 +292,30 @@ class GTSampler:
         """Eligible database objects (or pairs, for database motion) of class ``cls``."""
         return len(self._pools.get(cls, ()))
 
+    def wanted(self, pair: AugmentedPair) -> list[int]:
+        """Objects drawn per sample group for ``pair``: the group's target minus the objects of its class
+        in frame t-1, at most the pool's size and what is left of ``max_objects``, at least 0."""
+        out: list[int] = []
+        budget = self.config.max_objects
+        for cls, target in self.config.groups:
+            present = int(np.count_nonzero(pair.classes1 == cls))
+            want = max(min(int(target) - present, len(self._pools[cls]), budget), 0)
+            out.append(want)
+            budget -= want
+        return out
+
     def _draw(self, pair: AugmentedPair, rng: np.random.Generator) -> _Candidates:
         cfg = self.config
         picks: list[NDArray[np.int64]] = []
         classes: list[str] = []
-        budget = cfg.max_objects
-        for cls, target in cfg.groups:
-            pool = self._pools[cls]
-            want = min(int(target) - int(np.count_nonzero(pair.classes1 == cls)), len(pool), budget)
-            if want <= 0:
+        groups: list[int] = []
+        for g, ((cls, _), want) in enumerate(zip(cfg.groups, self.wanted(pair), strict=True)):
+            if want == 0:
                 continue
+            pool = self._pools[cls]
             picks.append(pool[rng.choice(len(pool), size=want, replace=False)])
             classes += [cls] * want
-            budget -= want
+            groups += [g] * want
         rows = np.concatenate(picks) if picks else np.zeros(0, dtype=np.int64)
         k = len(rows)
         if cfg.motion == "database":
@@ -260,7 +336,14 @@ class GTSampler:
             lo, hi = ranges[..., 0], ranges[..., 1]
             u = lo + rng.random((k, 3)) * (hi - lo)
             motion = np.column_stack([u[:, 0], u[:, 1], np.zeros(k), np.deg2rad(u[:, 2])])
-        return _Candidates(e1, e2, np.asarray(classes, dtype=np.str_), self._boxes[e1].copy(), motion)
+        return _Candidates(
+            e1,
+            e2,
+            np.asarray(classes, dtype=np.str_),
+            np.asarray(groups, dtype=np.int64),
+            self._boxes[e1].copy(),
+            motion,
+        )
 
     def __call__(self, pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
         cfg = self.config
@@ -274,62 +357,72 @@ class GTSampler:
             b1[:, 6] = wrap_angle(b1[:, 6] + theta)
         ego = pair.lidar_t_SE3_lidar_tm1 or SE3.identity()
         b2 = _boxes_at_t(b1, cand.motion, ego)
-        kept = accept_greedy(b1, b2, pair.boxes1, pair.boxes2)
+        kept = accept_sampled(b1, b2, pair.boxes1, pair.boxes2, cand.groups)
+        near1 = None
         if cfg.ground and len(kept):
             # Ground only changes heights (BEV footprints at t-1 stay); the check runs again on the kept
             # boxes because the ego motion's pitch and roll carry height into frame t's BEV.
             bk = b1[kept]
-            radii = 0.5 * np.hypot(bk[:, 3], bk[:, 4]) + cfg.ground_margin_m
-            g = ground_heights(pair.points1, bk[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points)
+            half = 0.5 * np.hypot(bk[:, 3], bk[:, 4])
+            radii = half + cfg.ground_margin_m
+            # One broad phase for the ground disks and the boxes finally kept at t-1 (a subset of these).
+            near1 = near_mask(pair.points1, bk[:, :2], np.maximum(radii, half + 1e-6))
+            g = ground_heights(
+                pair.points1, bk[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points, near1
+            )
             found = np.isfinite(g)
             bk[found, 2] = g[found] + 0.5 * bk[found, 5]
             b1[kept] = bk
             b2[kept] = _boxes_at_t(bk, cand.motion[kept], ego)
-            kept = kept[accept_greedy(b1[kept], b2[kept], pair.boxes1, pair.boxes2)]
+            kept = kept[accept_sampled(b1[kept], b2[kept], pair.boxes1, pair.boxes2, cand.groups[kept])]
         if len(kept) == 0:
             return pair
         # Pasted boxes do not overlap, so a point lies in at most one: the box index of every scene point
         # once, and the points outside any subset of the boxes from it.
-        idx1 = box_index(pair.points1, b1[kept])
+        idx1 = box_index(pair.points1, b1[kept], near1)
         idx2 = box_index(pair.points2, b2[kept])
+        placed = self._place(cand, b1[kept], b2[kept], kept)
         sel = np.arange(len(kept))
-        cells = None
+        occl = None
         if cfg.occlusion:
-            cells = (
-                range_cells(pair.points1, cfg.range_az_deg, cfg.range_el_deg),
-                range_cells(pair.points2, cfg.range_az_deg, cfg.range_el_deg),
-            )
+            az, el, tol = cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m
+            scene1 = range_cells(pair.points1, az, el, near=placed.p1)
+            pasted1 = range_cells(placed.p1, az, el)
             # Objects left with fewer than min_points visible points at t-1 are not pasted. Dropping one
             # gives back the scene points its box removed, which may hide another: repeat until stable.
             while len(sel):
                 outside = _outside(idx1, sel, len(kept))
-                visible = self._visible_counts(cand, b1[kept[sel]], kept[sel], outside, cells[0])
+                mine = _alive(sel, len(kept))[placed.own1]
+                masks1 = occlusion_masks(scene1, outside, pasted1, placed.own1, mine, az, el, tol)
+                visible = np.bincount(placed.own1[masks1[1]], minlength=len(kept))[sel]
                 enough = visible >= max(cfg.min_points, 1)
                 if enough.all():
                     break
                 sel = sel[enough]
             if len(sel) == 0:
                 return pair
+            occl = _Occlusion(
+                masks1, range_cells(pair.points2, az, el, near=placed.p2), range_cells(placed.p2, az, el)
+            )
         keep1, keep2 = _outside(idx1, sel, len(kept)), _outside(idx2, sel, len(kept))
-        kept = kept[sel]
-        return self._paste(pair, cand, b1[kept], b2[kept], kept, keep1, keep2, cells)
+        return self._paste(pair, cand, b1, b2, kept, sel, placed, keep1, keep2, occl)
 
-    def _visible_counts(
-        self,
-        cand: _Candidates,
-        b1: NDArray[np.float64],
-        kept: NDArray[np.int64],
-        outside: NDArray[np.bool_],
-        cells1: tuple[NDArray[np.int64], NDArray[np.float64]],
-    ) -> NDArray[np.int64]:
-        """Points (A,) of each candidate visible at t-1 through the range image; ``outside`` flags frame
-        t-1's points outside the candidates' boxes, ``cells1`` are their :func:`range_cells`."""
-        cfg = self.config
+    def _place(
+        self, cand: _Candidates, b1: NDArray[np.float64], b2: NDArray[np.float64], kept: NDArray[np.int64]
+    ) -> _Placed:
+        """The points of candidates ``kept`` at their boxes ``b1`` / ``b2`` (A, 7)."""
         local1, own1 = self._gather(cand.entry1[kept])
-        p1 = _transform_local(local1, own1, box_poses(b1))
-        args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
-        _, vis = occlusion_masks(cells1, outside, p1, own1, *args)
-        return np.bincount(own1[vis], minlength=len(kept))
+        local2, own2 = self._gather(cand.entry2[kept])
+        pose1, pose2 = box_poses(b1), box_poses(b2)
+        return _Placed(
+            local1,
+            own1,
+            _transform_local(local1, own1, pose1),
+            _transform_local(local1, own1, pose2),
+            local2,
+            own2,
+            _transform_local(local2, own2, pose2),
+        )
 
     def _gather(self, entries: NDArray[np.int64]) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """Concatenated box-local points (P, 4) of database rows ``entries`` and their owner (P,)."""
@@ -348,31 +441,29 @@ class GTSampler:
         b1: NDArray[np.float64],
         b2: NDArray[np.float64],
         kept: NDArray[np.int64],
+        sel: NDArray[np.int64],
+        placed: _Placed,
         keep1: NDArray[np.bool_],
         keep2: NDArray[np.bool_],
-        cells: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] | None,
+        occl: _Occlusion | None,
     ) -> AugmentedPair:
-        """Paste candidates ``kept`` with boxes ``b1`` / ``b2`` (A, 7); ``keep1`` / ``keep2`` flag the
-        scene points outside them, ``cells`` the frames' :func:`range_cells` for occlusion (or None)."""
+        """Paste candidates ``kept[sel]`` with boxes ``b1`` / ``b2`` (K, 7) (all candidates) and the points
+        ``placed`` of ``kept``; ``keep1`` / ``keep2`` flag the scene points outside the pasted boxes,
+        ``occl`` is the occlusion state (or None)."""
         cfg = self.config
-        a = len(kept)
-        pose1, pose2 = box_poses(b1), box_poses(b2)
-        local1, own1 = self._gather(cand.entry1[kept])
-        local2, own2 = self._gather(cand.entry2[kept])
-        p1 = _transform_local(local1, own1, pose1)
-        p1_at_t = _transform_local(local1, own1, pose2)
-        p2 = _transform_local(local2, own2, pose2)
-
-        vis1 = np.ones(len(p1), dtype=bool)
-        vis2 = np.ones(len(p2), dtype=bool)
-        if cells is not None:
+        alive = _alive(sel, len(kept))
+        vis1, vis2 = alive[placed.own1], alive[placed.own2]
+        if occl is not None:
             args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
-            keep1, vis1 = occlusion_masks(cells[0], keep1, p1, own1, *args)
-            keep2, vis2 = occlusion_masks(cells[1], keep2, p2, own2, *args)
-
-        new1 = np.column_stack([p1[vis1], local1[vis1, 3]]).astype(np.float32)
-        new2 = np.column_stack([p2[vis2], local2[vis2, 3]]).astype(np.float32)
-        flow_new = (p1_at_t[vis1] - p1[vis1]).astype(np.float32)
+            keep1, vis1 = occl.masks1
+            keep2, vis2 = occlusion_masks(occl.scene2, keep2, occl.pasted2, placed.own2, vis2, *args)
+        p1, p2 = placed.p1, placed.p2
+        kept = kept[sel]
+        b1, b2 = b1[kept], b2[kept]
+        a = len(kept)
+        new1 = np.column_stack([p1[vis1], placed.local1[vis1, 3]]).astype(np.float32)
+        new2 = np.column_stack([p2[vis2], placed.local2[vis2, 3]]).astype(np.float32)
+        flow_new = (placed.p1_at_t[vis1] - p1[vis1]).astype(np.float32)
         ids = np.concatenate([pair.track_ids1, pair.track_ids2, [-1]])
         fresh = int(ids.max()) + 1 + np.arange(a, dtype=np.int64)
         classes = cand.classes[kept]

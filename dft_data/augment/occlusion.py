@@ -4,25 +4,129 @@ Points fall into cells of ``az_deg`` (azimuth) x ``el_deg`` (elevation) seen fro
 A pasted point is hidden when a scene point or a point of another pasted object in its cell is nearer
 by more than ``tolerance``; a scene point is hidden when a visible pasted point in its cell is nearer by
 more than ``tolerance``. Scene points never hide each other (the scan is already consistent).
+
+Only the cells that hold a pasted point matter, so a scan's cells can be computed for the points in the
+directions of the pasted points alone (``range_cells(..., near=pasted)``): a coarse table over cheap
+monotonic stand-ins for azimuth (the "diamond angle", one division) and elevation (the slope z / rho)
+picks them before the exact ``atan2`` cell of each.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
+# The sector table: _AZ_BINS bins of the diamond angle in [0, 4) by _EL_BINS bins of the elevation slope
+# z / rho clipped to [-_SLOPE_MAX, _SLOPE_MAX].
+_AZ_BINS = 1024
+_EL_BINS = 128
+_SLOPE_MAX = 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def _diamond(x: float, y: float) -> float:
+    """A pseudo-angle in [0, 4) increasing with the azimuth atan2(y, x) taken in [0, 2 pi)."""
+    if y >= 0.0:
+        if x >= 0.0:
+            return y / (x + y) if x + y > 0.0 else 0.0
+        return 1.0 - x / (y - x)
+    if x < 0.0:
+        return 2.0 - y / (-x - y)
+    return 3.0 + x / (x - y)
+
+
+@numba.njit(cache=True, inline="always")
+def _az_bin(x: float, y: float) -> int:
+    return min(int(_diamond(x, y) * (_AZ_BINS / 4.0)), _AZ_BINS - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _slope(z: float, rho: float) -> float:
+    """z / rho, +-inf straight up / down, 0 at the origin."""
+    if rho > 0.0:
+        return z / rho
+    return np.inf if z > 0.0 else (-np.inf if z < 0.0 else 0.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _el_bin(slope: float) -> int:
+    s = min(max(slope, -_SLOPE_MAX), _SLOPE_MAX)
+    return min(int((s + _SLOPE_MAX) * (_EL_BINS / (2.0 * _SLOPE_MAX))), _EL_BINS - 1)
+
+
+@numba.njit(cache=True)
+def _dilate_rows(src: NDArray[np.bool_], pad: int, wrap: bool) -> NDArray[np.bool_]:
+    """Each row of ``src`` (R, C) dilated by ``pad`` cells either way (cyclically when ``wrap``)."""
+    rows, cols = src.shape
+    out = np.zeros((rows, cols), dtype=np.bool_)
+    for r in range(rows):
+        last = -(10 * cols)  # the nearest True at or before c (one lap back when wrapping)
+        if wrap:
+            for c in range(cols):
+                if src[r, c]:
+                    last = c - cols
+        for c in range(cols):
+            if src[r, c]:
+                last = c
+            out[r, c] = c - last <= pad
+        nxt = 10 * cols
+        if wrap:
+            for c in range(cols - 1, -1, -1):
+                if src[r, c]:
+                    nxt = c + cols
+        for c in range(cols - 1, -1, -1):
+            if src[r, c]:
+                nxt = c
+            if nxt - c <= pad:
+                out[r, c] = True
+    return out
+
+
+@numba.njit(cache=True)
+def _sector_kernel(xyz: NDArray[np.floating], az_pad: int, el_pad: int) -> NDArray[np.bool_]:
+    """The sector table (_AZ_BINS, _EL_BINS) of the bins within ``az_pad`` / ``el_pad`` bins of a bin
+    holding a point of ``xyz`` (P, >=3); azimuth wraps, elevation does not."""
+    seeds = np.zeros((_AZ_BINS, _EL_BINS), dtype=np.bool_)
+    for i in range(xyz.shape[0]):
+        x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
+        rho = np.sqrt(x * x + y * y)
+        seeds[_az_bin(x, y), _el_bin(_slope(z, rho))] = True
+    by_el = _dilate_rows(seeds, el_pad, False)
+    return np.ascontiguousarray(_dilate_rows(np.ascontiguousarray(by_el.T), az_pad, True).T)
+
 
 @numba.njit(cache=True)
 def _cells_kernel(
-    xyz: NDArray[np.floating], az_step: float, el_step: float, n_el: int
+    xyz: NDArray[np.floating],
+    az_step: float,
+    el_step: float,
+    n_el: int,
+    table: NDArray[np.bool_],
+    all_points: bool,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     n = xyz.shape[0]
-    keys = np.empty(n, dtype=np.int64)
-    rng = np.empty(n)
+    keys = np.full(n, -1, dtype=np.int64)
+    rng = np.full(n, np.inf)
+    any_el = np.zeros(table.shape[0], dtype=np.bool_)  # azimuth bins with any marked elevation
+    for a in range(table.shape[0]):
+        for e in range(table.shape[1]):
+            if table[a, e]:
+                any_el[a] = True
+                break
     for i in range(n):
         x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
-        rho = np.sqrt(x * x + y * y)
+        if not all_points:
+            a = _az_bin(x, y)
+            if not any_el[a]:
+                continue
+            rho = np.sqrt(x * x + y * y)
+            if not table[a, _el_bin(_slope(z, rho))]:
+                continue
+        else:
+            rho = np.sqrt(x * x + y * y)
         col = int(np.floor((np.arctan2(y, x) + np.pi) / az_step))
         row = int(np.floor((np.arctan2(z, rho) + np.pi / 2) / el_step))
         keys[i] = col * n_el + row
@@ -31,99 +135,149 @@ def _cells_kernel(
 
 
 def range_cells(
-    xyz: NDArray[np.floating], az_deg: float, el_deg: float
+    xyz: NDArray[np.floating], az_deg: float, el_deg: float, near: NDArray[np.floating] | None = None
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Range-image cell keys (N,) and ranges (N,) of points (N, >=3) seen from the origin."""
+    """Range-image cell keys (N,) and ranges (N,) of points (N, >=3) seen from the origin.
+
+    With ``near`` (P, >=3): only the points within about two cells of azimuth and of elevation of a
+    ``near`` point get theirs (every point that can share a cell with one does); the others get key -1
+    and range inf.
+    """
+    pts = np.asarray(xyz)
     n_el = int(np.ceil(180.0 / el_deg)) + 1
-    return _cells_kernel(np.asarray(xyz), float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg)), n_el)
+    az, el = float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg))
+    if near is None:
+        return _cells_kernel(pts, az, el, n_el, np.zeros((1, 1), dtype=bool), True)
+    # Bins to cover 2 cells on either side: the diamond angle grows at most 1 per radian, the slope at
+    # most 2 per radian where it is not clipped (|slope| <= 1).
+    az_pad = int(np.ceil(2.0 * az * _AZ_BINS / 4.0)) + 1
+    el_pad = int(np.ceil(2.0 * el * 2.0 * _EL_BINS / (2.0 * _SLOPE_MAX))) + 1
+    table = _sector_kernel(np.asarray(near), az_pad, el_pad)
+    return _cells_kernel(pts, az, el, n_el, table, False)
 
 
 def _n_cells(az_deg: float, el_deg: float) -> int:
     return (int(np.ceil(360.0 / az_deg)) + 1) * (int(np.ceil(180.0 / el_deg)) + 1)
 
 
-@numba.njit(cache=True)
-def _scene_min_kernel(
-    keys: NDArray[np.int64],
-    ranges: NDArray[np.float64],
-    active: NDArray[np.bool_],
-    lut: NDArray[np.int32],
-    out: NDArray[np.float64],
-) -> None:
-    for i in range(keys.shape[0]):
-        if active[i]:
-            u = lut[keys[i]]
-            if u >= 0 and ranges[i] < out[u]:
-                out[u] = ranges[i]
+_SCRATCH = threading.local()
+
+
+def _scratch_lut(n: int) -> NDArray[np.int32]:
+    """A per-thread int32 buffer of at least ``n`` entries, kept between calls: a fresh one per call
+    would fault in a page for every cell touched. Its contents are never relied on."""
+    buf = getattr(_SCRATCH, "lut", None)
+    if buf is None or len(buf) < n:
+        buf = np.empty(n, dtype=np.int32)
+        _SCRATCH.lut = buf
+    return buf
 
 
 @numba.njit(cache=True)
-def _scene_keep_kernel(
-    keys: NDArray[np.int64],
-    ranges: NDArray[np.float64],
+def _occlusion_kernel(
+    ks: NDArray[np.int64],
+    rs: NDArray[np.float64],
     active: NDArray[np.bool_],
-    lut: NDArray[np.int32],
-    visible_min: NDArray[np.float64],
+    kp: NDArray[np.int64],
+    rp: NDArray[np.float64],
+    owner: NDArray[np.int64],
+    pasted_active: NDArray[np.bool_],
     tolerance: float,
-) -> NDArray[np.bool_]:
-    keep = np.zeros(keys.shape[0], dtype=np.bool_)
-    for i in range(keys.shape[0]):
+    lut: NDArray[np.int32],
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    p = kp.shape[0]
+    n = ks.shape[0]
+    # Compact ids of the pasted points' cells through a sparse set: lut[key] is valid only when it
+    # points back at key, so ``lut`` (one entry a cell) may hold anything on entry.
+    cells = np.empty(p, dtype=np.int64)
+    cell_of = np.empty(p, dtype=np.int64)
+    u = 0
+    for i in range(p):
+        k = kp[i]
+        v = lut[k]
+        if v < 0 or v >= u or cells[v] != k:
+            lut[k] = u
+            cells[u] = k
+            v = u
+            u += 1
+        cell_of[i] = v
+    scene_min = np.full(u, np.inf)
+    for i in range(n):
+        k = ks[i]
+        if active[i] and k >= 0:
+            v = lut[k]
+            if 0 <= v < u and cells[v] == k and rs[i] < scene_min[v]:
+                scene_min[v] = rs[i]
+    # Per cell: the nearest pasted point, its owner, and the nearest point of any other owner.
+    best = np.full(u, np.inf)
+    second = np.full(u, np.inf)
+    best_owner = np.full(u, -1, dtype=np.int64)
+    for i in range(p):
+        if not pasted_active[i]:
+            continue
+        v, o, r = cell_of[i], owner[i], rp[i]
+        if o == best_owner[v]:
+            best[v] = min(best[v], r)
+        elif r < best[v]:
+            second[v] = best[v]
+            best[v] = r
+            best_owner[v] = o
+        elif r < second[v]:
+            second[v] = r
+    keep_p = np.zeros(p, dtype=np.bool_)
+    visible_min = np.full(u, np.inf)
+    for i in range(p):
+        if not pasted_active[i]:
+            continue
+        v = cell_of[i]
+        other = second[v] if owner[i] == best_owner[v] else best[v]
+        keep = rp[i] <= min(scene_min[v], other) + tolerance
+        keep_p[i] = keep
+        if keep and rp[i] < visible_min[v]:
+            visible_min[v] = rp[i]
+    keep_s = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
         if active[i]:
-            u = lut[keys[i]]
-            keep[i] = u < 0 or ranges[i] <= visible_min[u] + tolerance
-    return keep
+            k = ks[i]
+            keep_s[i] = True
+            if k >= 0:
+                v = lut[k]
+                if 0 <= v < u and cells[v] == k:
+                    keep_s[i] = rs[i] <= visible_min[v] + tolerance
+    return keep_s, keep_p
 
 
 def occlusion_masks(
     scene_cells: tuple[NDArray[np.int64], NDArray[np.float64]],
     scene_active: NDArray[np.bool_],
-    pasted_xyz: NDArray[np.floating],
+    pasted_cells: tuple[NDArray[np.int64], NDArray[np.float64]],
     pasted_owner: NDArray[np.integer],
+    pasted_active: NDArray[np.bool_] | None = None,
     az_deg: float = 0.2,
     el_deg: float = 0.45,
     tolerance: float = 0.2,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """:func:`occlusion_keep` for the scene points flagged ``scene_active`` (N,) among points whose
-    :func:`range_cells` are ``scene_cells``; inactive points play no part and come back False."""
+    """:func:`occlusion_keep` from :func:`range_cells` (computed with these ``az_deg`` / ``el_deg``) of
+    the scene (N,) (key -1: in no cell of a pasted point) and of the pasted points (P,), for the scene
+    points flagged ``scene_active`` (N,) and the pasted points flagged ``pasted_active`` (P,) (all when
+    None); inactive points play no part and come back False."""
     ks, rs = scene_cells
+    kp, rp = pasted_cells
     active = np.asarray(scene_active, dtype=bool)
-    if len(pasted_xyz) == 0:
+    if len(kp) == 0:
         return active.copy(), np.ones(0, dtype=bool)
-    owner = np.asarray(pasted_owner, dtype=np.int64)
-    kp, rp = range_cells(pasted_xyz, az_deg, el_deg)
-    cells, cell_of_p = np.unique(kp, return_inverse=True)
-    u = len(cells)
-    lut = np.full(_n_cells(az_deg, el_deg), -1, dtype=np.int32)
-    lut[cells] = np.arange(u, dtype=np.int32)
-    scene_min = np.full(u, np.inf)
-    _scene_min_kernel(ks, rs, active, lut, scene_min)
-
-    # Nearest point per (cell, owner), then per cell the best and second-best owner.
-    owners, owner_idx = np.unique(owner, return_inverse=True)
-    comb = cell_of_p * len(owners) + owner_idx
-    ucomb, comb_of_p = np.unique(comb, return_inverse=True)
-    comb_min = np.full(len(ucomb), np.inf)
-    np.minimum.at(comb_min, comb_of_p, rp)
-    comb_cell = ucomb // len(owners)
-    order = np.lexsort((comb_min, comb_cell))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = comb_cell[order][1:] != comb_cell[order][:-1]
-    best = np.full(u, np.inf)
-    best_comb = np.full(u, -1, dtype=np.int64)
-    best[comb_cell[order][first]] = comb_min[order][first]
-    best_comb[comb_cell[order][first]] = order[first]
-    second = np.full(u, np.inf)
-    is_second = np.zeros(len(order), dtype=bool)
-    is_second[1:] = first[:-1] & ~first[1:]
-    second[comb_cell[order][is_second]] = comb_min[order][is_second]
-
-    own_best = best_comb[cell_of_p] == comb_of_p
-    other = np.where(own_best, second[cell_of_p], best[cell_of_p])
-    keep_pasted = rp <= np.minimum(scene_min[cell_of_p], other) + tolerance
-    # Only visible pasted points hide the scene.
-    visible_min = np.full(u, np.inf)
-    np.minimum.at(visible_min, cell_of_p[keep_pasted], rp[keep_pasted])
-    return _scene_keep_kernel(ks, rs, active, lut, visible_min, float(tolerance)), keep_pasted
+    p_active = np.ones(len(kp), dtype=bool) if pasted_active is None else np.asarray(pasted_active, bool)
+    return _occlusion_kernel(
+        np.ascontiguousarray(ks, dtype=np.int64),
+        np.ascontiguousarray(rs, dtype=np.float64),
+        active,
+        np.ascontiguousarray(kp, dtype=np.int64),
+        np.ascontiguousarray(rp, dtype=np.float64),
+        np.ascontiguousarray(pasted_owner, dtype=np.int64),
+        p_active,
+        float(tolerance),
+        _scratch_lut(_n_cells(az_deg, el_deg)),
+    )
 
 
 def occlusion_keep(
@@ -136,7 +290,7 @@ def occlusion_keep(
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, >=3) and pasted
     points (P, >=3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame."""
-    cells = range_cells(scene_xyz, az_deg, el_deg)
-    return occlusion_masks(
-        cells, np.ones(len(scene_xyz), dtype=bool), pasted_xyz, pasted_owner, az_deg, el_deg, tolerance
-    )
+    cells = range_cells(scene_xyz, az_deg, el_deg, near=pasted_xyz)
+    pasted = range_cells(pasted_xyz, az_deg, el_deg)
+    active = np.ones(len(scene_xyz), dtype=bool)
+    return occlusion_masks(cells, active, pasted, pasted_owner, None, az_deg, el_deg, tolerance)

@@ -2,91 +2,115 @@
 
 Layout of a database folder ``OUT``:
 
-- ``objects.parquet``: one row per object (columns :data:`OBJECT_COLUMNS`): its class, KITTI
+- ``objects.npz``: one row per object, one array per column (:data:`OBJECT_COLUMNS`): its class, KITTI
   difficulty, number of points, ``offset`` into the points file, source (``object``/``tracking``),
   sequence (``""`` for the object dataset), frame, track id (-1 for the object dataset), the lidar box
   ``x y z l w h yaw`` of its source frame and the raw label fields.
 - ``points.npy``: every object's points concatenated, (P, 4) float32 ``x y z reflectance`` in
   box-local coordinates (origin at the box's gravity centre, x along the heading, z up); object ``i``
   owns rows ``offset[i] : offset[i] + num_points[i]``. Opened memory-mapped.
-- ``pairs.parquet`` (tracking source only): one row per consecutive-frame pair of a track (columns
+- ``pairs.npz`` (tracking source only): one row per consecutive-frame pair of a track (columns
   :data:`PAIR_COLUMNS`): the two object rows and the track's rigid motion between them expressed in
   the t-1 box frame (``dx dy dz`` m, ``dyaw`` rad; ego motion removed where oxts are known,
   ``ego_known``).
 - ``manifest.json``: format version, source, root, counts and the inputs skipped (frames without a
   scan or labels).
 
-No pickle anywhere: Parquet, npy (``allow_pickle=False``) and JSON.
+The tables are uncompressed npz files of typed columns: numbers and booleans in the dtype of the schema,
+strings as fixed-width unicode (``<U``) arrays, all of one length. No pickle anywhere: npz and npy
+(``allow_pickle=False``) and JSON.
 """
 
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from dft_data.atomic import atomic_path, write_json
+from dft_data.atomic import atomic_path, write_json, write_npz
 from dft_data.errors import DftInputError
 from dft_data.gtdb.difficulty import DIFFICULTY_NAMES
 
-FORMAT_VERSION = 1
-OBJECTS_FILE = "objects.parquet"
+FORMAT_VERSION = 2
+OBJECTS_FILE = "objects.npz"
 POINTS_FILE = "points.npy"
-PAIRS_FILE = "pairs.parquet"
+PAIRS_FILE = "pairs.npz"
 MANIFEST_FILE = "manifest.json"
 
+# Column dtypes of the tables; ``STRING`` marks a fixed-width unicode column (width set by the data).
+STRING = np.dtype("<U1")
 BOX_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw")
 LABEL_FIELDS = ("truncated", "occluded", "alpha", "x1", "y1", "x2", "y2")
-OBJECT_COLUMNS: dict[str, pa.DataType] = {
-    "class": pa.string(),
-    "difficulty": pa.int8(),
-    "num_points": pa.int64(),
-    "offset": pa.int64(),
-    "source": pa.string(),
-    "seq": pa.string(),
-    "frame": pa.int64(),
-    "track_id": pa.int64(),
-    **{c: pa.float64() for c in BOX_COLUMNS},
-    "truncated": pa.float64(),
-    "occluded": pa.int64(),
-    "alpha": pa.float64(),
-    "x1": pa.float64(),
-    "y1": pa.float64(),
-    "x2": pa.float64(),
-    "y2": pa.float64(),
+_I8, _I64, _F64 = np.dtype("<i1"), np.dtype("<i8"), np.dtype("<f8")
+OBJECT_COLUMNS: dict[str, np.dtype] = {
+    "class": STRING,
+    "difficulty": _I8,
+    "num_points": _I64,
+    "offset": _I64,
+    "source": STRING,
+    "seq": STRING,
+    "frame": _I64,
+    "track_id": _I64,
+    **{c: _F64 for c in BOX_COLUMNS},
+    "truncated": _F64,
+    "occluded": _I64,
+    "alpha": _F64,
+    "x1": _F64,
+    "y1": _F64,
+    "x2": _F64,
+    "y2": _F64,
 }
-PAIR_COLUMNS: dict[str, pa.DataType] = {
-    "seq": pa.string(),
-    "track_id": pa.int64(),
-    "frame_tm1": pa.int64(),
-    "frame_t": pa.int64(),
-    "entry_tm1": pa.int64(),
-    "entry_t": pa.int64(),
-    "dx": pa.float64(),
-    "dy": pa.float64(),
-    "dz": pa.float64(),
-    "dyaw": pa.float64(),
-    "ego_known": pa.bool_(),
+PAIR_COLUMNS: dict[str, np.dtype] = {
+    "seq": STRING,
+    "track_id": _I64,
+    "frame_tm1": _I64,
+    "frame_t": _I64,
+    "entry_tm1": _I64,
+    "entry_t": _I64,
+    "dx": _F64,
+    "dy": _F64,
+    "dz": _F64,
+    "dyaw": _F64,
+    "ego_known": np.dtype(bool),
 }
 
 
-def _table(df: pd.DataFrame, schema: dict[str, pa.DataType]) -> pa.Table:
-    return pa.Table.from_arrays(
-        [pa.array(df[c].to_numpy(), type=t) for c, t in schema.items()],
-        schema=pa.schema(list(schema.items())),
-    )
+def _column(values: pd.Series, dtype: np.dtype) -> NDArray:
+    """One table column as the schema's dtype; strings become the narrowest fixed-width unicode array."""
+    if dtype == STRING:
+        return np.asarray(values.to_numpy(dtype=str), dtype=np.str_)
+    return values.to_numpy(dtype=dtype)
 
 
-def _write_parquet(path: Path, df: pd.DataFrame, schema: dict[str, pa.DataType]) -> None:
-    with atomic_path(path) as tmp:
-        pq.write_table(_table(df, schema), tmp)
+def _write_table(path: Path, df: pd.DataFrame, schema: dict[str, np.dtype]) -> None:
+    write_npz(path, **{c: _column(df[c], t) for c, t in schema.items()})
+
+
+def _read_table(path: Path, schema: dict[str, np.dtype]) -> pd.DataFrame:
+    """A table written by :func:`_write_table`, every column checked against ``schema``."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            cols = {c: z[c] for c in schema if c in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DftInputError(path, f"cannot read the GT database table: {e}") from e
+    missing = [c for c in schema if c not in cols]
+    if missing:
+        raise DftInputError(path, f"missing columns: {', '.join(missing)}")
+    lengths = {len(a) if a.ndim == 1 else -1 for a in cols.values()}
+    if len(lengths) != 1 or -1 in lengths:
+        raise DftInputError(path, "columns are not 1-D arrays of one length")
+    for c, t in schema.items():
+        got = cols[c].dtype
+        if (t == STRING and got.kind != "U") or (t != STRING and got != t):
+            want = "unicode" if t == STRING else t.name
+            raise DftInputError(path, f"column {c!r} has dtype {got}, expected {want}")
+    return pd.DataFrame(cols)
 
 
 def write_gtdb(
@@ -110,11 +134,11 @@ def write_gtdb(
     expected = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(counts) else counts
     if not np.array_equal(offsets, expected) or int(counts.sum()) != pts.shape[0]:
         raise ValueError("object offsets / point counts do not match the points array")
-    _write_parquet(out / OBJECTS_FILE, objects, OBJECT_COLUMNS)
+    _write_table(out / OBJECTS_FILE, objects, OBJECT_COLUMNS)
     with atomic_path(out / POINTS_FILE) as tmp, tmp.open("wb") as f:
         np.save(f, pts, allow_pickle=False)
     if pairs is not None:
-        _write_parquet(out / PAIRS_FILE, pairs, PAIR_COLUMNS)
+        _write_table(out / PAIRS_FILE, pairs, PAIR_COLUMNS)
     elif (out / PAIRS_FILE).exists():
         (out / PAIRS_FILE).unlink()
     write_json(
@@ -129,17 +153,6 @@ def write_gtdb(
             "skipped": list(skipped or []),
         },
     )
-
-
-def _read_parquet(path: Path, schema: dict[str, pa.DataType]) -> pd.DataFrame:
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowInvalid) as e:
-        raise DftInputError(path, f"cannot read the GT database table: {e}") from e
-    missing = [c for c in schema if c not in table.column_names]
-    if missing:
-        raise DftInputError(path, f"missing columns: {', '.join(missing)}")
-    return table.to_pandas()
 
 
 @dataclass(frozen=True)
@@ -164,7 +177,7 @@ class GTDatabase:
         path = Path(path)
         if not (path / OBJECTS_FILE).is_file():
             raise DftInputError(path, f"not a GT database (no {OBJECTS_FILE})")
-        objects = _read_parquet(path / OBJECTS_FILE, OBJECT_COLUMNS)
+        objects = _read_table(path / OBJECTS_FILE, OBJECT_COLUMNS)
         try:
             pts = np.load(path / POINTS_FILE, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as e:
@@ -177,7 +190,7 @@ class GTDatabase:
         ends = objects["offset"].to_numpy() + counts
         if len(objects) and (int(ends.max()) > pts.shape[0] or (counts < 0).any()):
             raise DftInputError(path / OBJECTS_FILE, "object offsets run past the end of the points file")
-        pairs = _read_parquet(path / PAIRS_FILE, PAIR_COLUMNS) if (path / PAIRS_FILE).is_file() else None
+        pairs = _read_table(path / PAIRS_FILE, PAIR_COLUMNS) if (path / PAIRS_FILE).is_file() else None
         source = str(objects["source"].iloc[0]) if len(objects) else "object"
         skipped: tuple[str, ...] = ()
         if (path / MANIFEST_FILE).is_file():

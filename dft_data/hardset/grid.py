@@ -59,6 +59,34 @@ def near_boxes(
     return _near_kernel(pts, grid, x0, y0, 1.0 / cell)
 
 
+@numba.njit(cache=True)
+def _near_index_kernel(
+    pts: NDArray[np.float32], grid: NDArray[np.bool_], x0: float, y0: float, inv_cell: float
+) -> NDArray[np.int64]:
+    n = pts.shape[0]
+    nx, ny = grid.shape
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        u = (pts[i, 0] - x0) * inv_cell
+        v = (pts[i, 1] - y0) * inv_cell
+        if u >= 0.0 and v >= 0.0 and u < nx and v < ny and grid[int(u), int(v)]:
+            out[k] = i
+            k += 1
+    return out[:k]
+
+
+def near_indices(
+    points: NDArray[np.floating], boxes: NDArray[np.floating], cell: float = DEFAULT_CELL
+) -> NDArray[np.int64]:
+    """Ascending indices of the points :func:`near_boxes` flags (``flatnonzero`` of it, in one pass)."""
+    pts = np.asarray(points)
+    if len(boxes) == 0 or len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    grid, x0, y0 = occupancy(boxes, cell)
+    return _near_index_kernel(pts, grid, x0, y0, 1.0 / cell)
+
+
 def near_boxes_reference(
     points: NDArray[np.floating], boxes: NDArray[np.floating], cell: float = DEFAULT_CELL
 ) -> NDArray[np.bool_]:

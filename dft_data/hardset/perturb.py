@@ -8,12 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.geometry import bev_intersection, box_poses, grow_boxes, points_in_boxes, wrap_angle
 from dft_data.hardset.config import HardsetConfig
-from dft_data.hardset.grid import near_boxes
+from dft_data.hardset.grid import near_indices
 
 
 def _truncated_normal(rng: np.random.Generator, n: int, clip: float | None) -> NDArray[np.float64]:
@@ -170,33 +171,27 @@ def move_points(
     the points that moved), before and after the move (faces inside, deepest box wins); a point of box j
     moves by
     ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``. Only the points that
-    :func:`dft_data.hardset.grid.near_boxes` finds near a box are examined; the others are in no box
-    before or after and are copied as they are.
+    :func:`dft_data.hardset.grid.near_indices` finds near a box are examined; the others are in no box
+    before or after and are copied as they are (one pass assembles the output).
     """
     src = np.asarray(points)
     if src.ndim != 2 or src.shape[1] != 4:
         raise ValueError(f"points must be (N, 4) x y z reflectance, got {src.shape}")
+    src = np.ascontiguousarray(src, dtype=np.float32)
     old = np.asarray(boxes_old, dtype=np.float64).reshape(-1, 7)
     new = np.asarray(boxes_new, dtype=np.float64).reshape(-1, 7)
     keep = np.ones(len(src), dtype=bool)
     if len(old) == 0 or len(src) == 0:
-        return MovedScan(np.array(src, dtype=np.float32), keep, 0)
-    cand = np.flatnonzero(near_boxes(src, grow_boxes(np.concatenate([old, new]), margin)))
-    pts = np.array(src[cand], dtype=np.float32)
+        return MovedScan(src.copy(), keep, 0)
+    cand = near_indices(src, grow_boxes(np.concatenate([old, new]), margin))
+    pts = src[cand]
     owner = points_in_boxes(pts, grow_boxes(old, margin))
     changed = np.any(old != new, axis=1)
-    sel = np.flatnonzero(np.append(changed, False)[owner])  # owner -1 reads the appended False
-    if len(sel):
-        pose_old, pose_new = box_poses(old), box_poses(new)
-        # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old) = [Rz(dyaw) | t].
-        rot = np.einsum("mij,mkj->mik", pose_new[:, :3, :3], pose_old[:, :3, :3])
-        trans = pose_new[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose_old[:, :3, 3])
-        o = owner[sel]
-        c, s, t = rot[o, 0, 0], rot[o, 1, 0], trans[o]
-        x, y = pts[sel, 0].astype(np.float64), pts[sel, 1].astype(np.float64)
-        pts[sel, 0] = c * x - s * y + t[:, 0]
-        pts[sel, 1] = s * x + c * y + t[:, 1]
-        pts[sel, 2] = pts[sel, 2].astype(np.float64) + t[:, 2]
+    pose_old, pose_new = box_poses(old), box_poses(new)
+    # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old) = [Rz(dyaw) | t].
+    rot = np.einsum("mij,mkj->mik", pose_new[:, :3, :3], pose_old[:, :3, :3])
+    trans = pose_new[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose_old[:, :3, 3])
+    replace = _move_kernel(pts, owner, changed, rot[:, 0, 0].copy(), rot[:, 1, 0].copy(), trans)
     grown = grow_boxes(new, margin)
     new_owner = points_in_boxes(pts, grown)
     intruder = (new_owner >= 0) & (new_owner != owner)
@@ -212,15 +207,66 @@ def move_points(
             own = np.flatnonzero((owner == j) & ~intruder)
             if len(own):
                 intruder[own[points_in_boxes(pts[own], grown[k : k + 1]) >= 0]] = True
-    removed = cand[intruder]
-    keep[removed] = False
-    if len(removed):
-        # Each 16-byte record as one void scalar: a 1-D boolean index copies the kept rows several times
-        # faster than indexing the rows of the (N, 4) array.
-        rows = np.ascontiguousarray(src, dtype=np.float32).view(np.dtype((np.void, 16))).reshape(-1)
-        out = rows[keep].view(np.float32).reshape(-1, 4)
-    else:
-        out = np.array(src, dtype=np.float32)
-    moved = sel[~intruder[sel]]  # the other candidates kept their coordinates
-    out[cand[moved] - np.searchsorted(removed, cand[moved])] = pts[moved]
-    return MovedScan(out, keep, len(sel))
+    keep[cand[intruder]] = False
+    out = _assemble(src, cand, pts, replace, intruder, len(src) - int(intruder.sum()))
+    return MovedScan(out, keep, int(replace.sum()))
+
+
+@numba.njit(cache=True)
+def _move_kernel(
+    pts: NDArray[np.float32],
+    owner: NDArray[np.int32],
+    changed: NDArray[np.bool_],
+    cos: NDArray[np.float64],
+    sin: NDArray[np.float64],
+    trans: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Move in place the points (P, 4) whose ``owner`` box (-1 none) ``changed``, by that box's motion
+    ``Rz`` (``cos``, ``sin`` (M,)) and ``trans`` (M, 3) (float64 arithmetic); returns which moved."""
+    moved = np.zeros(pts.shape[0], dtype=np.bool_)
+    for i in range(pts.shape[0]):
+        o = owner[i]
+        if o >= 0 and changed[o]:
+            x, y = np.float64(pts[i, 0]), np.float64(pts[i, 1])
+            pts[i, 0] = cos[o] * x - sin[o] * y + trans[o, 0]
+            pts[i, 1] = sin[o] * x + cos[o] * y + trans[o, 1]
+            pts[i, 2] = np.float64(pts[i, 2]) + trans[o, 2]
+            moved[i] = True
+    return moved
+
+
+@numba.njit(cache=True)
+def _assemble(
+    src: NDArray[np.float32],
+    cand: NDArray[np.int64],
+    pts: NDArray[np.float32],
+    replace: NDArray[np.bool_],
+    drop: NDArray[np.bool_],
+    n_out: int,
+) -> NDArray[np.float32]:
+    """The rows (n_out, 4) of ``src`` (N, 4) in order, less the candidates ``cand`` (ascending) flagged
+    ``drop``, with the rows ``pts`` in place of the candidates flagged ``replace``."""
+    m = cand.shape[0]
+    if n_out == src.shape[0]:  # nothing dropped: a block copy, then the moved rows
+        out = src.copy()
+        for c in range(m):
+            if replace[c]:
+                for q in range(4):
+                    out[cand[c], q] = pts[c, q]
+        return out
+    out = np.empty((n_out, 4), dtype=np.float32)
+    j = 0
+    c = 0
+    for i in range(src.shape[0]):
+        if c < m and cand[c] == i:
+            if not drop[c]:
+                row = pts[c] if replace[c] else src[i]
+                for q in range(4):
+                    out[j, q] = row[q]
+                j += 1
+            c += 1
+        else:
+            for q in range(4):
+                out[j, q] = src[i, q]
+            j += 1
+    return out

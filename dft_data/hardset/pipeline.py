@@ -219,7 +219,6 @@ def make_hardset(
     }
     manifest_path = out / "manifest.json"
     resuming = _check_resume(manifest_path, head)
-    write_json(manifest_path, {**head, "complete": False})
 
     plans: list[SequencePlan] = []
     with _progress(progress) as bar:
@@ -227,6 +226,7 @@ def make_hardset(
         for seq in seqs:
             plans.append(plan_sequence(tr, seq, config, seed, base))
             bar.advance(task)
+        write_json(manifest_path, {**head, "complete": False})  # after parsing: bad input writes nothing
         for p in plans:
             write_tracking_labels(base / "label_02" / f"{p.seq}.txt", p.labels)
             write_bytes(base / "calib" / f"{p.seq}.txt", tr.calib_path(p.seq).read_bytes())
