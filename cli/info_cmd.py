@@ -6,12 +6,15 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, err_console, input_errors
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_data.atomic import write_json
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
+from dft_data.kitti.splits import resolve_sequences
+from dft_data.kitti.stats import RootStats, compare, per_frame_line, root_samples, stats_table, summarise
 from dft_data.kitti.validate import (
     ObjectReport,
     RootReport,
@@ -89,6 +92,36 @@ def _object_tables(report: ObjectReport) -> list[Table]:
     return [summary, classes] if report.label_rows else [summary]
 
 
+def _labelled(root: TrackingRoot, split: str | None, seqs: str | None) -> list[str]:
+    return resolve_sequences(split, seqs, available=[s for s in root.sequences() if root.has_labels(s)])
+
+
+def _stats_tables(
+    root: TrackingRoot, seqs: list[str], against: Path | None, ref_seqs: list[str]
+) -> tuple[list[Table | str], dict]:
+    """The label statistics tables (and lines) of ``seqs`` of ``root``, beside ``ref_seqs`` of the root
+    ``against`` when given, and their JSON."""
+    samples = root_samples(root, seqs)
+    comparison = None
+    if against is not None:
+        comparison = compare(samples, root_samples(TrackingRoot(against), ref_seqs))
+        stats: RootStats = comparison.stats
+    else:
+        stats = summarise(samples)
+    rows = stats_table(stats, comparison, name="root", ref_name="reference")
+    table = Table(title=f"Label statistics ({', '.join(seqs)})")
+    for col in rows.columns:
+        table.add_column(col, justify="left" if col in ("class", "source") else "right")
+    for rec in rows.itertuples(index=False):
+        table.add_row(*map(str, rec))
+    lines: list[Table | str] = [table, f"root: {per_frame_line(stats)}"]
+    if comparison is not None:
+        lines.append(f"reference ({', '.join(ref_seqs)}): {per_frame_line(comparison.reference)}")
+        lines.append(f"KS objects per frame: {comparison.ks_per_frame:.3f}")
+        return lines, comparison.to_json()
+    return lines, stats.to_json()
+
+
 def _is_object_root(root: Path, subset: str) -> bool:
     """An object root has ``label_2`` (and no ``label_02``) under ``root/subset`` or ``root``."""
     bases = (root / subset, root)
@@ -108,11 +141,29 @@ def info(
         help="Labelled frames (per sequence) whose scan points are checked in their boxes (0 off, -1 all)."
     )] = 10,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    stats: Annotated[bool, typer.Option(
+        "--stats", help="Also print per-class label statistics (range, occlusion, truncation, speed, yaw)."
+    )] = False,
+    against: Annotated[Path | None, typer.Option(
+        help="With --stats: a reference tracking root (e.g. real KITTI) shown beside, with KS distances."
+    )] = None,
+    split: Annotated[str | None, typer.Option(
+        help="With --stats: named split of ROOT (paper, ab3dmot, all, *-train); default: all labelled."
+    )] = None,
+    seqs: Annotated[str | None, typer.Option(help="With --stats: sequences of ROOT (over --split).")] = None,
+    against_split: Annotated[str | None, typer.Option(
+        help="Named split of the --against root; default all labelled."
+    )] = None,
+    against_seqs: Annotated[str | None, typer.Option(
+        help="Sequences of the --against root (overrides --against-split)."
+    )] = None,
 ) -> None:
     """Validate a root (malformed files, missing scans, scan / label / calib / oxts mismatches, labelled boxes
     without scan points) and print a summary. Exit code 2 when a file is malformed, 1 when parts disagree,
-    0 otherwise."""
+    0 otherwise. ``--stats`` adds the label statistics of a tracking root (lidar frame; speed and yaw change
+    per consecutive frame pair of a track, 180-degree flips ignored), ``--against`` a reference beside it."""
     with input_errors():
+        extra: dict = {}
         report: RootReport | ObjectReport
         if _is_object_root(root, subset):
             objects = ObjectRoot(root, subset=subset)
@@ -120,7 +171,7 @@ def info(
                 task = bar.add_task("checking frames", total=len(objects.frames()))
                 report = validate_object_root(objects, on_frame=lambda _f: bar.advance(task),
                                               box_check_frames=box_check_frames)
-            tables = _object_tables(report)
+            tables: list[Table | str] = list(_object_tables(report))
             kind = "object"
         else:
             tracking = TrackingRoot(root, subset=subset)
@@ -131,20 +182,27 @@ def info(
             tables = [_sequence_table(report)] if report.sequences else []
             if any(s.label_rows for s in report.sequences):
                 tables.append(_class_table(report))
+            if stats:
+                ref = TrackingRoot(against) if against is not None else None
+                ref_seqs = _labelled(ref, against_split, against_seqs) if ref is not None else []
+                chosen = _labelled(tracking, split, seqs)
+                more, extra["stats"] = _stats_tables(tracking, chosen, against, ref_seqs)
+                tables += more
             kind = "tracking"
         layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
         console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False,
                       soft_wrap=True)
         for table in tables:
-            console.print(table)
-        for p in report.problems:
-            console.print(f"[{_STYLE[p.severity]}]{p.severity}[/]: {p.where()}: {p.message}", highlight=False,
-                          soft_wrap=True)
+            console.print(table, highlight=False, soft_wrap=True)
+        for p in report.problems:  # malformed files on stderr, like every command's errors
+            out = err_console if p.severity == "error" else console
+            out.print(f"[{_STYLE[p.severity]}]{p.severity}[/]: {escape(f'{p.where()}: {p.message}')}",
+                      highlight=False, soft_wrap=True)
         counts = ", ".join(f"{report.count(s)} {s if report.count(s) == 1 else _PLURAL[s]}" for s in _PLURAL)
         verdict = "clean" if report.exit_code == 0 else "problems found"
         console.print(f"{verdict}: {counts}")
         if json_out is not None:
-            write_json(json_out, report.to_json())
+            write_json(json_out, {**report.to_json(), **extra})
     if report.exit_code:
         raise typer.Exit(code=report.exit_code)
 

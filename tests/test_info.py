@@ -96,3 +96,24 @@ def test_object_root(kitti_object: Path, tmp_path: Path) -> None:
     assert f"error: {flat / 'label_2' / '000001.txt'}:1: expected 15 or 16 columns" in out
     assert f"mismatch: {flat / 'velodyne' / '000000.bin'}: scan missing" in out
     assert f"mismatch: {flat / 'calib' / '000001.txt'}: calibration missing" in out
+
+
+def test_stats_against_a_reference(kitti_tracking: Path, tmp_path: Path) -> None:
+    """`--stats` on real labels: the notes' car yaw-change quantiles, and a root against itself has KS 0."""
+    code, out = _info(str(kitti_tracking), "--stats", "--json", str(tmp_path / "s.json"))
+    assert code == 0, out
+    assert "Label statistics" in out and "0.06 / 0.78 / 2.98" in out  # KITTI_NOTES.md, all 21 sequences
+    stats = json.loads((tmp_path / "s.json").read_text())["stats"]
+    assert stats["classes"]["Car"]["pairs"] == 26719 and stats["objects_per_frame"]["max"] == 21
+    code, out = _info(str(kitti_tracking), "--stats", "--seqs", "1,6", "--against", str(kitti_tracking),
+                      "--against-seqs", "0001 0006", "--json", str(tmp_path / "a.json"))
+    assert code == 0, out
+    assert "reference" in out and "KS objects per frame: 0.000" in out
+    both = json.loads((tmp_path / "a.json").read_text())["stats"]
+    assert both["root"]["sequences"] == ["0001", "0006"] == both["reference"]["sequences"]
+    assert all(v == 0.0 for ks in both["ks"].values() for v in ks.values())
+
+
+def test_stats_unknown_sequence_is_one_line(kitti_tracking: Path) -> None:
+    code, out = _info(str(kitti_tracking), "--stats", "--seqs", "42")
+    assert code == 2 and "sequences not in the root: 0042" in out

@@ -17,10 +17,11 @@ class SynthConfig:
     n_seqs: int = 2
     n_frames: int = 30
     first_seq: int = 0
-    n_moving_cars: int = 8
-    n_parked_cars: int = 12
-    n_pedestrians: int = 8
-    n_cyclists: int = 3
+    n_moving_cars: int = 4
+    n_parked_cars: int = 2
+    n_pedestrians: int = 6
+    n_cyclists: int = 4
+    n_turning_cars: int = 1
     azimuth_step_deg: float = 0.17
     max_range_m: float = 120.0
     range_noise_m: float = 0.02
