@@ -5,16 +5,23 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import (
+    SeqmapOption,
+    SeqsOption,
+    SplitOption,
+    choose_sequences,
+    refuse_inside_inputs,
+    sequences_given,
+)
 
-from dft_data.augment.config import AugmentConfig, GTSampling, RandomFlip, RandomRotation, RandomScaling
-from dft_data.augment.run import run_augment
 from dft_data.errors import DftInputError
-from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import resolve_sequences
+
+if TYPE_CHECKING:
+    from dft_data.augment.config import AugmentConfig
 
 
 def _config(
@@ -26,6 +33,8 @@ def _config(
     rotation: bool,
     scaling: bool,
 ) -> AugmentConfig:
+    from dft_data.augment.config import AugmentConfig, GTSampling, RandomFlip, RandomRotation, RandomScaling
+
     try:
         if config_file is not None:
             try:
@@ -60,16 +69,21 @@ def augment(
         Path, typer.Argument(help="KITTI tracking root (scans, labels, calib; oxts for ego motion).")
     ],
     gtdb_dir: Annotated[Path, typer.Argument(metavar="GTDB", help="GT database folder from `dft gtdb`.")],
-    out: Annotated[Path, typer.Argument(help="Output folder: OUT/NNNNNN.npz and OUT/manifest.json.")],
+    out: Annotated[Path, typer.Argument(
+        help="Output folder: OUT/NNNNNN.npz and OUT/manifest.json (not inside ROOT or GTDB)."
+    )],
     pairs: Annotated[int, typer.Option(min=0, help="Augmented pairs to write.")] = 100,
     seed: Annotated[int, typer.Option(help="Seed: same inputs and seed give byte-identical files.")] = 0,
-    preview: Annotated[Path | None, typer.Option(help="Folder for BEV PNGs of the first pairs.")] = None,
+    preview: Annotated[Path | None, typer.Option(
+        help="Folder for BEV PNGs of the first pairs (not inside ROOT or GTDB)."
+    )] = None,
     preview_count: Annotated[int, typer.Option(min=0, help="How many pairs get a preview.")] = 4,
     flow_dir: Annotated[
         Path | None, typer.Option(help="`dft flow` output to read labels from (default: computed).")
     ] = None,
-    split: Annotated[str | None, typer.Option(help="Named split to draw pairs from (default: all).")] = None,
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '0,3' (overrides --split).")] = None,
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     config: Annotated[
         Path | None, typer.Option(help='JSON config {"steps": [{"name": ..., ...}, ...]}.')
     ] = None,
@@ -89,12 +103,19 @@ def augment(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Paired-frame augmented samples: GT objects pasted into both frames with exact flow, then global
-    flip / rotation / scaling (resumable; same bytes on any number of workers)."""
+    flip / rotation / scaling (resumable; same bytes on any number of workers). Pairs are drawn from the
+    chosen sequences; without --split / --seqs / --seqmap: every sequence of ROOT."""
+    from dft_data.augment.run import run_augment
+
     with input_errors():
         cfg = _config(config, placement, motion, occlusion, flip, rotation, scaling)
+        inputs = {"ROOT": root, "GTDB": gtdb_dir}
+        refuse_inside_inputs(out, inputs, "OUT")
+        if preview is not None:
+            refuse_inside_inputs(preview, inputs, "--preview")
         sequences = None
-        if split is not None or seqs is not None:
-            sequences = resolve_sequences(split, seqs, available=TrackingRoot(root).sequences())
+        if sequences_given(split, seqs, seqmap):
+            sequences = choose_sequences(root, split, seqs, seqmap)
         try:
             manifest = run_augment(
                 root,

@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, err_console, input_errors
-from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences
+from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
 
-from dft_bench.eval.config import DEFAULT_METRICS, SIMS, EvalConfig
-from dft_bench.eval.report import print_summary, print_warnings, write_reports, write_summary_json
-from dft_bench.eval.runner import evaluate
+from dft_bench.constants import DEFAULT_METRICS, SIMS
 from dft_data.errors import DftInputError
-from dft_data.kitti.root import TrackingRoot
+
+if TYPE_CHECKING:
+    from dft_data.kitti.root import TrackingRoot
+
+EvalSplitOption = split_option(
+    "the root's evaluate_tracking.seqmap.training, else the labelled sequences with result files"
+)
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -24,6 +28,8 @@ def _names(text: str) -> tuple[str, ...]:
 def _labelled_root(gt_root: Path, subset: str) -> TrackingRoot:
     """The ground-truth root; a testing root (``--subset testing``, a ``testing`` folder without labels, or
     a root with only ``testing/``) is refused in one line: it has no labels to score against."""
+    from dft_data.kitti.root import TrackingRoot
+
     if subset not in ("training", "testing"):
         raise DftInputError("--subset", f"must be training or testing, got {subset!r}")
     only_testing = (gt_root / "testing").is_dir() and not (gt_root / "training").is_dir()
@@ -40,7 +46,7 @@ def eval_command(
     trackers_dir: Annotated[Path, typer.Argument(
         help="Tracker results: <tracker>/data/SSSS.txt (TrackEval), data/SSSS.txt, SSSS.txt or AB3DMOT's "
         "data_0/SSSS.txt.")],
-    split: SplitOption = None,
+    split: EvalSplitOption = None,
     seqs: SeqsOption = None,
     seqmap: SeqmapOption = None,
     allow_missing: Annotated[bool, typer.Option(
@@ -77,6 +83,10 @@ def eval_command(
     The sequences scored are TrackEval's: --seqs, --seqmap or --split when given, else the root's
     evaluate_tracking.seqmap.training (TrackEval's default), else the labelled sequences that have result
     files. A scored sequence without a result file is an error unless --allow-missing."""
+    from dft_bench.eval.config import EvalConfig
+    from dft_bench.eval.report import print_summary, print_warnings, write_reports, write_summary_json
+    from dft_bench.eval.runner import evaluate
+
     with input_errors():
         root = _labelled_root(gt_root, subset)
         if sim not in SIMS:
@@ -95,7 +105,7 @@ def eval_command(
         except ValueError as e:
             raise DftInputError("options", str(e)) from None
         sequences = None
-        if split is not None or seqs is not None or seqmap is not None:
+        if sequences_given(split, seqs, seqmap):
             labelled = [s for s in root.sequences() if root.has_labels(s)]
             sequences = choose_sequences(root, split, seqs, seqmap, available=labelled)
         chosen = list(_names(trackers)) if trackers else None

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from dft_cli.common import console, err_console, input_errors
 
-from dft_bench.export_kitti import SUBSETS, export_kitti
+from dft_bench.constants import SUBSETS
 
 
 def export_kitti_command(
@@ -30,6 +30,8 @@ def export_kitti_command(
     ] = False,
 ) -> None:
     """Check a tracker's results as the KITTI server does and write the submission (see docs/kitti.md)."""
+    from dft_bench.export_kitti import export_kitti
+
     with input_errors():
         s = export_kitti(tracker_dir, out, root=root, subset=subset, tracker=tracker, make_zip=make_zip,
                          reproject=reproject)

@@ -3,27 +3,33 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import pandas as pd
 import typer
 from dft_cli.common import console, input_errors
-from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences, refuse_inside_inputs
+from dft_cli.options import (
+    SeqmapOption,
+    SeqsOption,
+    SplitOption,
+    choose_sequences,
+    refuse_inside_inputs,
+    sequences_given,
+)
 from rich.table import Table
 
-from dft_data.atomic import write_text
 from dft_data.errors import DftInputError
-from dft_data.flow.check import CheckResult, check_flow, summarise_objects
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN, METHODS
-from dft_data.flow.pairs import load_pair
-from dft_data.flow.pipeline import FlowConfig, read_manifest, run_flow
-from dft_data.flow.plots import plot_error_vs_yaw, plot_pair_bev
-from dft_data.flow.ply import write_pair_ply
-from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import normalise_sequence
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN, METHODS
+
+if TYPE_CHECKING:
+    from dft_data.flow.check import CheckResult
+    from dft_data.flow.pipeline import FlowConfig
+    from dft_data.kitti.root import TrackingRoot
 
 
 def _config(method: str, classes: str | None, box_margin: float, stride: int, clearance: float) -> FlowConfig:
+    from dft_data.flow.pipeline import FlowConfig
+
     if method not in METHODS:
         raise DftInputError("--method", f"must be one of {', '.join(METHODS)}, got {method!r}")
     try:
@@ -63,6 +69,9 @@ def flow(
 
     Without --split / --seqs / --seqmap: every sequence of ROOT.
     """
+    from dft_data.flow.pipeline import run_flow
+    from dft_data.kitti.root import TrackingRoot
+
     with input_errors():
         config = _config(method, classes, box_margin, stride, ground_clearance)
         refuse_inside_inputs(out, {"ROOT": root}, "OUT")
@@ -96,6 +105,9 @@ def _table(df: pd.DataFrame, title: str) -> Table:
 
 
 def _write_check(result: CheckResult, out: Path) -> list[Path]:
+    from dft_data.atomic import write_text
+    from dft_data.flow.plots import plot_error_vs_yaw
+
     paths = [out / "flow_check_metrics.csv", out / "flow_check_objects.csv"]
     write_text(paths[0], result.metrics.to_csv(index=False, float_format="%.6g"))
     write_text(paths[1], result.objects.to_csv(index=False, float_format="%.6g"))
@@ -124,6 +136,9 @@ def flow_check(
     """Label quality: EPE3D / AccStrict / AccRelax / outliers against simulator truth (sim_flow), and per
     object the nearest-neighbour residual of p + flow against frame t's in-box points, as tables; with
     --out also as CSVs and a figure. Without --split / --seqs / --seqmap: every sequence in the FLOW_DIRs."""
+    from dft_data.flow.check import check_flow, summarise_objects
+    from dft_data.kitti.root import TrackingRoot
+
     with input_errors():
         names = ["FLOW_DIR"] if len(flow_dirs) == 1 else [f"FLOW_DIR {i + 1}" for i in range(len(flow_dirs))]
         inputs = {"ROOT": root, **dict(zip(names, flow_dirs, strict=True))}
@@ -131,7 +146,7 @@ def flow_check(
             if folder is not None:
                 refuse_inside_inputs(folder, inputs, option)
         tr = TrackingRoot(root)
-        chosen = split is not None or seqs is not None or seqmap is not None
+        chosen = sequences_given(split, seqs, seqmap)
         sequences = choose_sequences(tr, split, seqs, seqmap) if chosen else None
         result = check_flow(tr, flow_dirs, compare=compare, sequences=sequences, progress=progress)
         paths = _write_check(result, out) if out is not None else []
@@ -149,6 +164,10 @@ def flow_check(
 
 
 def _plot_first_pairs(root: TrackingRoot, flow_dir: Path, out: Path, count: int) -> list[Path]:
+    from dft_data.flow.pairs import load_pair
+    from dft_data.flow.pipeline import read_manifest
+    from dft_data.flow.plots import plot_pair_bev
+
     manifest = read_manifest(flow_dir) or {}
     stride = int(manifest.get("options", {}).get("stride", 1))
     written: list[Path] = []
@@ -179,6 +198,11 @@ def flow_show(
 ) -> None:
     """A BEV figure of a pair (PDF + PNG: flow coloured by object type, a zoom on the busiest moving object)
     and a PLY coloured by flow magnitude."""
+    from dft_data.flow.pairs import load_pair
+    from dft_data.flow.plots import plot_pair_bev
+    from dft_data.flow.ply import write_pair_ply
+    from dft_data.kitti.splits import normalise_sequence
+
     with input_errors():
         if method not in METHODS:
             raise DftInputError("--method", f"must be one of {', '.join(METHODS)}, got {method!r}")

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import refuse_inside_inputs
 from rich.table import Table
 
 from dft_data.errors import DftInputError
-from dft_data.gtdb import SOURCES, GTDatabase, build_gtdb
+
+if TYPE_CHECKING:
+    from dft_data.gtdb import GTDatabase
 
 
 def _summary(db: GTDatabase, out: Path) -> None:
@@ -40,9 +43,12 @@ def gtdb(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Cut every labelled object (box-local points, label, box, KITTI difficulty) into a GT database."""
+    from dft_data.gtdb import SOURCES, build_gtdb
+
     with input_errors():
         if source not in SOURCES:
             raise DftInputError("--source", f"must be one of {', '.join(SOURCES)}, got {source!r}")
+        refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         db = build_gtdb(root, out, source, progress=progress)  # type: ignore[arg-type]
     _summary(db, out)
 

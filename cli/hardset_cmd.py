@@ -7,20 +7,21 @@ from typing import Annotated
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences, refuse_inside_inputs
 from rich.table import Table
 
 from dft_data.errors import DftInputError
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN
-from dft_data.hardset import DISTRIBUTIONS, HardsetConfig, make_hardset
-from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import resolve_sequences
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN
 
 
 def hardset(
     root: Annotated[Path, typer.Argument(help="KITTI tracking root (with scans, or labels + calib only).")],
-    out: Annotated[Path, typer.Argument(help="Output folder: a complete KITTI tracking root.")],
-    split: Annotated[str, typer.Option(help="Named split whose validation sequences to use.")] = "paper",
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '16,17' (overrides --split).")] = None,
+    out: Annotated[
+        Path, typer.Argument(help="Output folder: a complete KITTI tracking root (not inside ROOT).")
+    ],
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     max_trans: Annotated[float, typer.Option(help="uniform: largest translation (m).")] = 0.5,
     max_yaw_deg: Annotated[float, typer.Option(help="uniform: largest |yaw| (deg).")] = 20.0,
     dist: Annotated[str, typer.Option(help="uniform (the paper's text) or gaussian (the authors' code).")] = (
@@ -41,7 +42,13 @@ def hardset(
     workers: Annotated[int, typer.Option(min=1, help="Processes rewriting the scans.")] = 1,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
-    """Perturb every target of every frame, move its points with it and write a KITTI tracking root."""
+    """Perturb every target of every frame, move its points with it and write a KITTI tracking root.
+
+    Without --split / --seqs / --seqmap: every sequence of ROOT (the paper's hard set: --split paper).
+    """
+    from dft_data.hardset import DISTRIBUTIONS, HardsetConfig, make_hardset
+    from dft_data.kitti.root import TrackingRoot
+
     with input_errors():
         if dist not in DISTRIBUTIONS:
             raise DftInputError("--dist", f"must be one of {', '.join(DISTRIBUTIONS)}, got {dist!r}")
@@ -58,8 +65,9 @@ def hardset(
             )
         except ValueError as e:
             raise DftInputError("options", str(e)) from None
+        refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         tr = TrackingRoot(root)
-        sequences = resolve_sequences(split, seqs, available=tr.sequences())
+        sequences = choose_sequences(tr, split, seqs, seqmap)
         manifest = make_hardset(root, out, sequences, config, seed=seed, workers=workers, progress=progress)
     table = Table(title=f"hard set {out} ({dist}, seed {seed})")
     cols = ("frames", "targets", "redraws", "reduced", "unmoved", "scans", "points_removed")

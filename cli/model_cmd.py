@@ -8,9 +8,11 @@ from pathlib import Path
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
 
-from dft_data.atomic import write_json
 from dft_data.errors import DftInputError
+
+ModelSplitOption = split_option("the val sequences of the weights' run config")
 
 
 def _require_torch() -> None:
@@ -46,10 +48,9 @@ def model_eval_cmd(
     root: Path = typer.Argument(..., help="KITTI tracking root to score on."),
     weights: Path = typer.Option(None, "--weights", help="weights.pt of `dft train` (default: bundled)."),
     config: Path = typer.Option(None, "--config", help="The config JSON of those weights."),
-    split: str = typer.Option(
-        "", "--split", help="Split name, e.g. paper-val (default: the config's val_seqs)."
-    ),
-    seqs: str = typer.Option("", "--seqs", help="Sequences (comma separated), overriding --split."),
+    split: ModelSplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     max_pairs: int = typer.Option(0, "--max-pairs", help="Score every k-th pair to keep at most N (0: all)."),
     icp: bool = typer.Option(True, "--icp/--no-icp", help="Also score the icp flow source."),
     json_out: Path = typer.Option(None, "--json", help="Write the scores as JSON."),
@@ -61,18 +62,18 @@ def model_eval_cmd(
         from dft_bench.model.data import RootPairs
         from dft_bench.model.evaluate import evaluate_pairs
         from dft_bench.model.train import validation_sequences
+        from dft_data.atomic import write_json
         from dft_data.kitti.root import TrackingRoot
-        from dft_data.kitti.splits import resolve_sequences
 
         if (weights is None) != (config is None):
             raise DftInputError("--weights", "give --weights and --config together (or neither: bundled)")
         runner = load_bundled_model() if weights is None else load_model(weights, config)
         tr = TrackingRoot(root)
-        if seqs or split:
-            chosen = resolve_sequences(split=split or None, seqs=seqs or None, available=tr.sequences())
+        if sequences_given(split, seqs, seqmap):
+            chosen = choose_sequences(tr, split, seqs, seqmap)
         else:
             if runner.run_config is None:
-                raise DftInputError("--seqs", "give --seqs or --split: the model has no run config")
+                raise DftInputError("--seqs", "give --split, --seqs or --seqmap: the model has no run config")
             chosen = validation_sequences(runner.run_config, tr)
         pairs = RootPairs(tr, chosen, runner.cfg)
         if len(pairs) == 0:

@@ -1,27 +1,39 @@
 """Options shared by the commands: which sequences (`--split`, `--seqs`, `--seqmap`) and where outputs go.
 
 One rule everywhere: ``--seqs`` wins over ``--seqmap``, which wins over ``--split``; with none of them a
-command works on every sequence of ROOT it can use (:func:`choose_sequences`'s ``available``).
+command works on its default sequences (most: every sequence of ROOT, :func:`choose_sequences`'s
+``available``), which :func:`split_option` states in the help. Only light modules are imported here: the
+KITTI readers load inside :func:`choose_sequences`, so that ``dft --help`` starts fast.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from dft_data.errors import DftInputError
-from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.splits import resolve_sequences
 
-DEFAULT_SEQUENCES = "Without --split / --seqs / --seqmap: every sequence of ROOT."
+if TYPE_CHECKING:
+    from dft_data.kitti.root import TrackingRoot
 
-SplitOption = Annotated[str | None, typer.Option(
-    "--split", help="Named split: paper, ab3dmot (+ -train / -val), all, or NAME of a seqmap "
-    "ROOT/evaluate_tracking.seqmap.NAME (the root's file wins over a built-in name). " + DEFAULT_SEQUENCES,
-)]
+#: The default of most commands, as :func:`split_option` words it.
+EVERY_SEQUENCE = "every sequence of ROOT"
+
+
+def split_option(default: str = EVERY_SEQUENCE) -> Any:
+    """The ``--split`` option, its help ending "Without --split / --seqs / --seqmap: <default>." (the
+    command's own default sequences)."""
+    return Annotated[str | None, typer.Option(
+        "--split", help="Named split: paper, ab3dmot (+ -train / -val), all, or NAME of a seqmap "
+        "ROOT/evaluate_tracking.seqmap.NAME (the root's file wins over a built-in name). "
+        f"Without --split / --seqs / --seqmap: {default}.",
+    )]
+
+
+SplitOption = split_option()
 SeqsOption = Annotated[str | None, typer.Option(
     "--seqs", help="Sequences, e.g. '16,17' or '0016 0017' (over --seqmap and --split).",
 )]
@@ -29,6 +41,11 @@ SeqmapOption = Annotated[Path | None, typer.Option(
     "--seqmap", help="A TrackEval seqmap file: its sequences, frame counts checked against ROOT "
     "(over --split).",
 )]
+
+
+def sequences_given(split: str | None, seqs: str | None, seqmap: Path | None) -> bool:
+    """Whether any of ``--split`` / ``--seqs`` / ``--seqmap`` was given (else the command's default)."""
+    return split is not None or seqs is not None or seqmap is not None
 
 
 def choose_sequences(
@@ -42,6 +59,9 @@ def choose_sequences(
     ``split`` name (built-in or a seqmap of the root), else all of ``available``. ``available`` is what
     the command can use (default: every sequence of ``root``, :meth:`TrackingRoot.sequences`); bad names,
     absent sequences and seqmap frame counts that disagree with the root raise :class:`DftInputError`."""
+    from dft_data.kitti.root import TrackingRoot
+    from dft_data.kitti.splits import resolve_sequences
+
     tr = root if isinstance(root, TrackingRoot) else TrackingRoot(root)
     return resolve_sequences(split, seqs, available=available, seqmap=seqmap, root=tr)
 

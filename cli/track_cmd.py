@@ -1,19 +1,22 @@
-"""`dft track`: run a bundled tracker on detections; `dft simdets`: simulated detections from labels."""
+"""`dft track`: run a bundled tracker on detections."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dft_bench.detections import SimulatorConfig, has_sequence_detections, write_simulated_detections
-from dft_bench.trackers.flow_sources import FLOW_SOURCES
-from dft_bench.trackers.runner import TRACKERS, TrackerSpec, run_tracker
+from dft_bench.constants import FLOW_SOURCES, TRACKERS
 from dft_data.errors import DftInputError
-from dft_data.kitti import TrackingRoot, resolve_sequences
+
+if TYPE_CHECKING:
+    from dft_bench.trackers.runner import TrackerSpec
+
+TrackSplitOption = split_option("every sequence of ROOT that has a detection file in DETS")
 
 
 def _progress(enabled: bool) -> Progress:
@@ -27,35 +30,56 @@ def track(
     root: Annotated[Path, typer.Argument(help="KITTI tracking root (calib; scans for flow trackers).")],
     dets: Annotated[Path, typer.Argument(help="Detections: DETS/SSSS.txt, KITTI results or AB3DMOT csv.")],
     out: Annotated[Path, typer.Argument(help="Output: OUT/<tracker>/data/SSSS.txt (TrackEval layout).")],
-    tracker: Annotated[str, typer.Option(help=f"Tracker: {', '.join(TRACKERS)}.")] = "ab3dmot",
+    tracker: Annotated[
+        str, typer.Option(help=f"Tracker: {', '.join(TRACKERS)} (a key such as ab3dmot@updated works too).")
+    ] = "ab3dmot",
     flow: Annotated[
-        str | None, typer.Option(help=f"Flow of the flow trackers: {', '.join(FLOW_SOURCES)} (oracle).")
+        str | None, typer.Option(help=f"Flow source (flow trackers need one): {', '.join(FLOW_SOURCES)}.")
     ] = None,
-    split: Annotated[str | None, typer.Option(help="Named split (paper, ab3dmot, all).")] = None,
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '16,17' (overrides --split).")] = None,
-    min_score: Annotated[float, typer.Option(help="Drop detections scoring below this.")] = 0.0,
+    report: Annotated[
+        str,
+        typer.Option(
+            help="ab3dmot only: report 'all' live tracks, coasting ones included (AB3DMOT), or only those "
+            "'updated' this frame (key ab3dmot@updated)."
+        ),
+    ] = "all",
+    split: TrackSplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
+    min_score: Annotated[
+        float | None,
+        typer.Option(
+            help="Drop detections scoring below this. Default: none dropped for ab3dmot (as AB3DMOT), "
+            "0 for the flow trackers."
+        ),
+    ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Track every frame of the chosen sequences online and write KITTI result files.
 
-    Without --split / --seqs: every sequence of ROOT that has a detection file in DETS.
+    Without --split / --seqs / --seqmap: every sequence of ROOT that has a detection file in DETS.
     """
+    from dft_bench.detections import has_sequence_detections
+    from dft_bench.trackers.runner import run_tracker
+    from dft_data.kitti.root import TrackingRoot
+
     with input_errors():
-        if tracker in ("translation", "detflowtrack") and flow is None:
-            flow = "oracle"
-        try:
-            spec = TrackerSpec(tracker, flow, min_score)
-        except ValueError as e:
-            raise DftInputError("--tracker/--flow", str(e)) from None
+        spec = _spec(tracker, flow, report, min_score)
         tr = TrackingRoot(root)
         if not dets.is_dir():
             raise DftInputError(dets, "detection folder missing")
-        if split is None and seqs is None:
+        if sequences_given(split, seqs, seqmap):
+            sequences = choose_sequences(tr, split, seqs, seqmap)
+        else:
             sequences = [s for s in tr.sequences() if has_sequence_detections(dets, s)]
             if not sequences:
                 raise DftInputError(dets, "no detection file SSSS.txt for any sequence of the root")
-        else:
-            sequences = resolve_sequences(split, seqs, available=tr.sequences())
+        if spec.flow is not None:
+            for s in sequences:
+                if not tr.scan_frames(s):
+                    raise DftInputError(
+                        tr.velodyne_dir(s), f"no scans: {spec.key} needs the point clouds of sequence {s}"
+                    )
         total = sum(tr.num_frames(s) for s in sequences)
         with _progress(progress) as bar:
             task = bar.add_task(spec.key, total=total)
@@ -67,24 +91,25 @@ def track(
     )
 
 
-def simdets(
-    root: Annotated[Path, typer.Argument(help="KITTI tracking root with labels (scans optional).")],
-    out: Annotated[Path, typer.Argument(help="Output: OUT/SSSS.txt (KITTI results), OUT/ab3dmot/SSSS.txt.")],
-    split: Annotated[str | None, typer.Option(help="Named split (paper, ab3dmot, all).")] = None,
-    seqs: Annotated[str | None, typer.Option(help="Sequences, e.g. '16,17' (overrides --split).")] = None,
-    seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
-) -> None:
-    """Simulate PointRCNN-like detections from the ground truth (default: every labelled sequence)."""
-    with input_errors():
-        tr = TrackingRoot(root)
-        labelled = [s for s in tr.sequences() if tr.has_labels(s)]
-        sequences = resolve_sequences(split, seqs, available=labelled) if (split or seqs) else labelled
-        if not sequences:
-            raise DftInputError(root, "no labelled sequence")
-        paths = write_simulated_detections(tr, out, sequences, SimulatorConfig(), seed)
-    console.print(f"simulated detections of {len(paths)} sequences -> {out}")
+def _spec(tracker: str, flow: str | None, report: str, min_score: float | None) -> TrackerSpec:
+    """The tracker spec of the options (``--tracker`` may be a whole key such as ``ab3dmot@updated``);
+    bad combinations become one DftInputError line."""
+    from dft_bench.trackers.runner import TrackerSpec
+
+    base, _, variant = tracker.partition("@")
+    name, _, key_flow = base.partition("+")
+    try:
+        if flow is not None and key_flow and flow != key_flow:
+            raise ValueError(f"--flow {flow} contradicts the tracker key {tracker}")
+        if report not in ("all", "updated"):
+            raise ValueError(f"unknown --report {report!r} (all, updated)")
+        if report == "updated" and name != "ab3dmot":
+            raise ValueError(f"--report is an ab3dmot option, {name} has none")
+        variant = "updated" if report == "updated" else (variant or None)
+        return TrackerSpec(name, flow or key_flow or None, min_score, variant)
+    except ValueError as e:
+        raise DftInputError("--tracker/--flow/--report", str(e)) from None
 
 
 def register(app: typer.Typer) -> None:
     app.command("track")(track)
-    app.command("simdets")(simdets)

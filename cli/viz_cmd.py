@@ -9,7 +9,6 @@ import typer
 from dft_cli.common import console, input_errors
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dft_bench.viz.track_show import ShowConfig, track_show
 from dft_data.errors import DftInputError
 
 
@@ -45,6 +44,8 @@ def track_show_command(
 ) -> None:
     """Draw TRACKERS_DIR's boxes on sequence --seq from above, with ground truth, false positives, misses and
     identity switches marked, as OUT/<tracker>_<seq>.png / .pdf / .gif and _events.csv."""
+    from dft_bench.viz.track_show import ShowConfig, track_show
+
     with input_errors():
         try:
             cfg = ShowConfig(sim=sim, iou=iou, strip=strip, strip_at=_ints(strip_frames or ""), trail=trail,

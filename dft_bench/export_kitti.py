@@ -34,6 +34,7 @@ import pandas as pd
 from numpy.typing import NDArray
 from PIL import Image
 
+from dft_bench.constants import SUBSETS
 from dft_bench.eval.data import sequence_lengths
 from dft_bench.eval.layouts import check_output_folder, resolve_tracker_files, select_tracker
 from dft_data.atomic import atomic_path, write_text
@@ -43,10 +44,6 @@ from dft_data.kitti.calib import Calib
 from dft_data.kitti.labels import LABEL_COLUMNS, check_integral, float_block, read_rows, write_tracking_labels
 from dft_data.kitti.root import TrackingRoot
 
-SUBSETS = {
-    "testing": tuple(f"{i:04d}" for i in range(29)),
-    "training": tuple(f"{i:04d}" for i in range(21)),
-}
 #: The types a result line may carry (looked up case-insensitively) and how they are written: KITTI
 #: tracking's spelling, which TrackEval's KITTI reader requires (it fails on any other type name, so the
 #: object dataset's Person_sitting becomes Person).

@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import MappingProxyType
 
-SIMS = ("2d", "bev", "3d")
+from dft_bench.constants import DEFAULT_METRICS, SIMS
+
 METRIC_FAMILIES = ("hota", "clear", "identity", "samota")
-DEFAULT_METRICS = ("hota", "clear", "identity")
 SAMOTA_PROTOCOLS = ("ab3dmot", "dft")
 SAMOTA_SIMS = ("2d", "3d")
 

@@ -20,11 +20,10 @@ import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
+from dft_bench.constants import FLOW_SOURCES
 from dft_bench.trackers.common import FrameInput
 from dft_data.errors import DftInputError
 from dft_data.geometry import points_in_boxes
-
-FLOW_SOURCES = ("oracle", "icp", "model")
 
 
 class FlowSource(Protocol):

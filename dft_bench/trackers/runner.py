@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from dft_bench.constants import TRACKERS
 from dft_bench.detections.sources import load_sequence_detections, sequence_detection_paths
 from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTConfig
 from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput
@@ -25,7 +26,6 @@ from dft_data.errors import DftInputError
 from dft_data.kitti import Calib, TrackingRoot, ego_motion, labels_to_lidar_boxes, lidar_boxes_to_labels
 from dft_data.kitti.labels import write_tracking_labels
 
-TRACKERS = ("ab3dmot", "translation", "detflowtrack")
 FLOW_TRACKERS = ("translation", "detflowtrack")
 #: Variants a tracker key may name after ``@``: ``ab3dmot@updated`` reports only the tracks updated this
 #: frame (AB3DMOT itself also reports the coasting ones).

@@ -26,18 +26,10 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN, METHODS
 from dft_data.geometry import SE3, as_boxes, box_poses, grow_boxes, points_in_boxes
 
 Method = Literal["transformation", "translation"]
-METHODS: tuple[str, ...] = ("transformation", "translation")
-
-# Grows the boxes' length and width (m on each side; the height is kept: the bottom face lies on the
-# ground and growing it takes ground points). Measured by `benchmarks/bench_flow.py --margin-study`
-# (README, "Scene-flow labels"): on the synthetic world a vertical margin of 5 cm triples the ground points
-# taken into boxes while the horizontal one adds 10 %; on the real KITTI object frames the 5 cm side
-# shell holds a pedestrian's arms (20 of 26 points 1.05-1.37 m above the ground) that tight labels
-# (~1 cm precision) leave out.
-DEFAULT_BOX_MARGIN = 0.05
 
 
 @dataclass(frozen=True)
