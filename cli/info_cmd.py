@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, err_console, input_errors
@@ -12,22 +12,19 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_data.atomic import write_json
-from dft_data.kitti.root import ObjectRoot, TrackingRoot
-from dft_data.kitti.splits import resolve_sequences
-from dft_data.kitti.stats import RootStats, compare, per_frame_line, root_samples, stats_table, summarise
-from dft_data.kitti.validate import (
-    ObjectReport,
-    RootReport,
-    frame_ranges,
-    validate_object_root,
-    validate_tracking_root,
-)
+
+if TYPE_CHECKING:
+    from dft_data.kitti.root import TrackingRoot
+    from dft_data.kitti.stats import RootStats
+    from dft_data.kitti.validate import ObjectReport, RootReport
 
 _STYLE = {"error": "bold red", "mismatch": "yellow", "note": "cyan"}
 _PLURAL = {"error": "errors", "mismatch": "mismatches", "note": "notes"}
 
 
 def _sequence_table(report: RootReport) -> Table:
+    from dft_data.kitti.validate import frame_ranges
+
     table = Table(title="Sequences", show_footer=True)
     seqs = report.sequences
     total = {
@@ -93,6 +90,8 @@ def _object_tables(report: ObjectReport) -> list[Table]:
 
 
 def _labelled(root: TrackingRoot, split: str | None, seqs: str | None) -> list[str]:
+    from dft_data.kitti.splits import resolve_sequences
+
     return resolve_sequences(split, seqs, available=[s for s in root.sequences() if root.has_labels(s)])
 
 
@@ -101,6 +100,9 @@ def _stats_tables(
 ) -> tuple[list[Table | str], dict]:
     """The label statistics tables (and lines) of ``seqs`` of ``root``, beside ``ref_seqs`` of the root
     ``against`` when given, and their JSON."""
+    from dft_data.kitti.root import TrackingRoot
+    from dft_data.kitti.stats import compare, per_frame_line, root_samples, stats_table, summarise
+
     samples = root_samples(root, seqs)
     comparison = None
     if against is not None:
@@ -162,6 +164,9 @@ def info(
     without scan points) and print a summary. Exit code 2 when a file is malformed, 1 when parts disagree,
     0 otherwise. ``--stats`` adds the label statistics of a tracking root (lidar frame; speed and yaw change
     per consecutive frame pair of a track, 180-degree flips ignored), ``--against`` a reference beside it."""
+    from dft_data.kitti.root import ObjectRoot, TrackingRoot
+    from dft_data.kitti.validate import validate_object_root, validate_tracking_root
+
     with input_errors():
         extra: dict = {}
         report: RootReport | ObjectReport

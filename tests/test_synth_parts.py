@@ -247,7 +247,7 @@ def test_cli_writes_a_root_and_reports_bad_input(tmp_path: Path) -> None:
         [
             "synth",
             str(out),
-            "--seqs",
+            "--num-seqs",
             "1",
             "--frames",
             "2",
@@ -269,3 +269,22 @@ def test_cli_writes_a_root_and_reports_bad_input(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "nowhere" in bad.output and "error" in bad.output
     bad = runner.invoke(app, ["synth", str(tmp_path / "y"), "--azimuth-step", "0", "--no-progress"])
     assert bad.exit_code == 2 and "azimuth_step_deg" in bad.output
+
+
+def test_cli_seqs_is_a_list_of_sequence_names(tmp_path: Path, kitti_tracking: Path) -> None:
+    runner = CliRunner()
+    quick = ["--frames", "2", "--azimuth-step", "2.0", "--no-progress"]
+    named = runner.invoke(app, ["synth", str(tmp_path / "named"), "--seqs", "16,17", *quick])
+    assert named.exit_code == 0, named.output
+    assert sorted(p.name for p in (tmp_path / "named" / "training" / "label_02").iterdir()) == [
+        "0016.txt", "0017.txt"]
+    gap = runner.invoke(app, ["synth", str(tmp_path / "gap"), "--seqs", "1,3", *quick])
+    assert gap.exit_code == 2 and "consecutive" in gap.output
+    labels = str(kitti_tracking / "label_02")
+    replay = runner.invoke(app, ["synth", str(tmp_path / "replay"), "--from-labels", labels, "--seqs", "16",
+                                 *quick])
+    assert replay.exit_code == 0, replay.output
+    assert [p.name for p in (tmp_path / "replay" / "training" / "label_02").iterdir()] == ["0016.txt"]
+    shifted = runner.invoke(app, ["synth", str(tmp_path / "r2"), "--from-labels", labels, "--first-seq", "16",
+                                  *quick])
+    assert shifted.exit_code == 2 and "--seqs" in shifted.output

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from dft_data import synth_defaults as D
 from dft_data.kitti.calib import Calib
 
 
@@ -14,18 +15,18 @@ from dft_data.kitti.calib import Calib
 class SynthConfig:
     """What ``dft synth`` simulates. Counts are per sequence; sequences are named from ``first_seq``."""
 
-    n_seqs: int = 2
-    n_frames: int = 30
+    n_seqs: int = D.N_SEQS
+    n_frames: int = D.N_FRAMES
     first_seq: int = 0
-    n_moving_cars: int = 4
-    n_parked_cars: int = 2
-    n_pedestrians: int = 6
-    n_cyclists: int = 4
-    n_turning_cars: int = 1
-    azimuth_step_deg: float = 0.17
+    n_moving_cars: int = D.N_MOVING_CARS
+    n_parked_cars: int = D.N_PARKED_CARS
+    n_pedestrians: int = D.N_PEDESTRIANS
+    n_cyclists: int = D.N_CYCLISTS
+    n_turning_cars: int = D.N_TURNING_CARS
+    azimuth_step_deg: float = D.AZIMUTH_STEP_DEG
     max_range_m: float = 120.0
-    range_noise_m: float = 0.02
-    dropout: float = 0.05
+    range_noise_m: float = D.RANGE_NOISE_M
+    dropout: float = D.DROPOUT
     mount_height_m: float = 1.73
     frame_rate_hz: float = 10.0
     ego_max_speed_mps: float = 12.0

@@ -11,6 +11,7 @@ comes near. The written labels are the input rows (first ``max_frames`` frames).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -164,14 +165,23 @@ def build_replay_world(
     return SequenceWorld(f"{seq:04d}", calib, world_SE3_lidar, static, agents, None, fixed_labels=labels)
 
 
-def replay_sources(label_dir: Path, max_seqs: int | None = None) -> list[tuple[str, Path, Path, Path | None]]:
-    """(sequence, label file, calib file, oxts file or None) of the label files SSSS.txt in ``label_dir``."""
+def replay_sources(
+    label_dir: Path, max_seqs: int | None = None, sequences: Sequence[str] | None = None
+) -> list[tuple[str, Path, Path, Path | None]]:
+    """(sequence, label file, calib file, oxts file or None) of the label files SSSS.txt in ``label_dir``:
+    the given ``sequences`` (4-digit names; each must be there), else the first ``max_seqs`` (all)."""
     label_dir = Path(label_dir)
     if not label_dir.is_dir():
         raise DftInputError(label_dir, "not a label_02 folder")
     files = sorted(p for p in label_dir.glob("*.txt") if p.stem.isdigit())
     if not files:
         raise DftInputError(label_dir, "holds no label files SSSS.txt")
+    if sequences is not None:
+        by_name = {f"{int(p.stem):04d}": p for p in files}
+        missing = [s for s in sequences if s not in by_name]
+        if missing:
+            raise DftInputError(label_dir, f"no label file for sequences {', '.join(missing)}")
+        files = [by_name[s] for s in sequences]
     out = []
     for p in files[:max_seqs]:
         calib = label_dir.parent / "calib" / p.name
@@ -191,11 +201,13 @@ def replay_labels(
     max_frames: int | None = None,
     workers: int = 1,
     show_progress: bool = False,
+    sequences: Sequence[str] | None = None,
 ) -> Path:
-    """Render a KITTI tracking root at ``out`` for the real label files in ``label_dir``; returns ``out``."""
+    """Render a KITTI tracking root at ``out`` for the real label files in ``label_dir`` (only
+    ``sequences`` when given); returns ``out``."""
     out = Path(out)
     jobs = []
-    for name, label, calib, oxts in replay_sources(label_dir, max_seqs):
+    for name, label, calib, oxts in replay_sources(label_dir, max_seqs, sequences):
         # read every input here, so that bad files are reported before any worker starts
         labels = read_tracking_labels(label)
         n = int(labels["frame"].max()) + 1 if len(labels) else 1
