@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+from importlib import metadata
+from typing import Annotated
 
 import typer
 
@@ -14,24 +16,38 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# Command modules, each with `register(app)`.
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"dft {metadata.version('detflowtrack')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+    )] = False,
+) -> None:
+    pass
+
+# Command modules, each with `register(app)`; each imports its machinery inside its commands, so that
+# `dft --help` starts fast (tests/test_cli_startup.py).
 _COMMAND_MODULES = (
     "dft_cli.synth_cmd",
     "dft_cli.info_cmd",
     "dft_cli.flow_cmd",
     "dft_cli.hardset_cmd",
     "dft_cli.gtdb_cmd",
+    "dft_cli.augment_cmd",
     "dft_cli.eval_cmd",
     "dft_cli.track_cmd",
+    "dft_cli.simdets_cmd",
     "dft_cli.bench_cmd",
     "dft_cli.model_cmd",
+    "dft_cli.viz_cmd",
+    "dft_cli.export_cmd",
 )
 
 for _name in _COMMAND_MODULES:
-    try:
-        _module = importlib.import_module(_name)
-    except ModuleNotFoundError as _e:  # a command module not yet written during development
-        if _e.name != _name:
-            raise
-        continue
-    _module.register(app)
+    importlib.import_module(_name).register(app)

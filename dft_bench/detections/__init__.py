@@ -1,14 +1,18 @@
-"""Detection sources: KITTI result / AB3DMOT files, and the detection simulator."""
+"""Detection sources (KITTI result / AB3DMOT files), matching to the ground truth, the fitted detector
+model and the simulator drawing from it."""
 
-from dft_bench.detections.simulator import (
-    ClassModel,
-    FrameDetections,
-    SimulatorConfig,
-    detection_probability,
-    simulate_frame,
-    simulate_sequence,
-    write_simulated_detections,
+from dft_bench.detections.fit import FitConfig, fit_model
+from dft_bench.detections.matching import ClassMatch, SequenceMatch, match_class, match_sequence
+from dft_bench.detections.model import (
+    DetectorModel,
+    bundled_model,
+    bundled_model_path,
+    load_model,
+    model_from_dict,
+    model_to_dict,
+    save_model,
 )
+from dft_bench.detections.simulator import simulate_sequence, write_simulated_detections
 from dft_bench.detections.sources import (
     DETECTED_CLASSES,
     detection_format,
@@ -25,11 +29,20 @@ from dft_bench.detections.sources import (
 
 __all__ = [
     "DETECTED_CLASSES",
-    "ClassModel",
-    "FrameDetections",
-    "SimulatorConfig",
+    "ClassMatch",
+    "DetectorModel",
+    "FitConfig",
+    "SequenceMatch",
+    "bundled_model",
+    "bundled_model_path",
+    "fit_model",
+    "load_model",
+    "match_class",
+    "match_sequence",
+    "model_from_dict",
+    "model_to_dict",
+    "save_model",
     "detection_format",
-    "detection_probability",
     "detections_by_frame",
     "detection_sequences",
     "has_sequence_detections",
@@ -39,7 +52,6 @@ __all__ = [
     "read_detection_file",
     "sequence_detection_path",
     "sequence_detection_paths",
-    "simulate_frame",
     "simulate_sequence",
     "write_simulated_detections",
 ]

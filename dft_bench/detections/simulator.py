@@ -1,32 +1,37 @@
-"""A detection simulator: ground truth turned into PointRCNN-like detections.
+"""Simulated detections drawn from a fitted :class:`~dft_bench.detections.model.DetectorModel`.
 
-Per ground-truth object (Car, Pedestrian, Cyclist) of a frame, the probability of being detected is
-``max_recall * range factor * occlusion factor * points factor``:
-- range: a logistic ``1 / (1 + exp((r - range_half) / range_width))`` of the BEV range r (m);
-- occlusion: a factor per KITTI occlusion level 0..3;
-- points: ``1 - exp(-n / points_scale)`` of the n scan points in the box (1 when the frame has no scan).
-A detected object gets centre noise ``N(0, centre_sigma + centre_sigma_per_m * r)`` per axis, relative
-size noise, yaw noise and, with ``flip_prob``, its heading turned by 180 deg.
-False positives: per class a Poisson number a frame, placed on scan structure (a random non-ground scan
-point in the camera's view outside every labelled box, the box standing on the ground below it);
-frames without a scan place them beside labelled objects (2-6 m away), else in the view at 5-40 m.
-Scores: ``sigmoid(tp_logit + tp_quality * logit(p_detect) + N(0, score_sigma))`` for true detections and
-``sigmoid(fp_logit + N(0, score_sigma))`` for false ones, so true ones rank above most false ones.
+Each labelled track of a detected class runs the model's detected / missed chain over its frames (with its
+own detectability; hidden tracks are never detected); a detected frame gets localisation errors around its
+labelled box (the scale-mixture copula through the quality bin's quantiles, each latent with its
+slow + fast memory), a heading flip (Markov) and a score on the detector's scale (copula, memory). Neighbour
+types (Van for Car, ...) run the neighbour chain and come out under the class's name. False positives are
+short tracks born beside labelled objects (following them) or free (on scan structure when the frame has a
+scan, else at a fitted range / azimuth), with fitted lifetime, size, jitter and score.
 
-Randomness: one generator per frame, ``default_rng([seed, int(seq), frame])``, so any sequence or frame
-subset, in any order or worker count, gives the same detections.
+Randomness: a generator per track, ``default_rng([seed, int(seq), 0 | 1, track_id])`` (class tracks |
+neighbour tracks), and per frame and class for false-positive births
+``default_rng([seed, int(seq), 2, frame, class index])``, so any subset or order of sequences gives the
+same bytes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
+from scipy.special import expit, ndtr, ndtri
 
+from dft_bench.detections.fit import bin_index, conditional_logit, mixture_cdf, quality_bin, ray_extent
+from dft_bench.detections.model import (
+    LIFETIME_BINS,
+    QUANTILE_LEVELS,
+    ClassModel,
+    DetectorModel,
+    bundled_model,
+)
 from dft_bench.detections.sources import DETECTED_CLASSES
 from dft_data.geometry import points_in_boxes, wrap_angle
 from dft_data.kitti import (
@@ -38,216 +43,352 @@ from dft_data.kitti import (
 )
 from dft_data.kitti.calib import Calib
 
-
-@dataclass(frozen=True)
-class ClassModel:
-    """Detection behaviour of one class (see the module docstring)."""
-
-    max_recall: float
-    range_half: float
-    range_width: float
-    occlusion_factor: tuple[float, float, float, float]
-    points_scale: float
-    centre_sigma: float
-    centre_sigma_per_m: float
-    size_sigma: float
-    yaw_sigma_deg: float
-    flip_prob: float
-    fp_per_frame: float
-    mean_size: tuple[float, float, float]  # l, w, h (m) of false positives
+_LEVELS = np.asarray(QUANTILE_LEVELS)
+#: Ground height (m, lidar frame) of free false positives in frames without a scan (KITTI's sensor height).
+GROUND_Z = -1.73
+#: Free false positives on scan structure: points this far (m) above the ground, outside every labelled box.
+STRUCTURE_CLEARANCE = 0.4
 
 
-def _default_classes() -> dict[str, ClassModel]:
-    # Hand-set to PointRCNN-like behaviour on KITTI (figures: README, "The detection simulator").
-    return {
-        "Car": ClassModel(0.96, 55.0, 6.0, (1.0, 0.93, 0.72, 0.45), 6.0, 0.10, 0.004, 0.04, 2.5, 0.02, 1.2,
-                          (3.9, 1.6, 1.56)),
-        "Pedestrian": ClassModel(0.85, 35.0, 5.0, (1.0, 0.8, 0.55, 0.3), 8.0, 0.08, 0.004, 0.06, 12.0, 0.12,
-                                 0.8, (0.8, 0.6, 1.73)),
-        "Cyclist": ClassModel(0.85, 40.0, 5.0, (1.0, 0.8, 0.55, 0.3), 6.0, 0.08, 0.004, 0.05, 6.0, 0.05, 0.3,
-                              (1.76, 0.6, 1.73)),
-    }
+def _from_latent(z: NDArray[np.float64] | float, quantiles: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Values of latent normals through the marginal given by quantiles at QUANTILE_LEVELS."""
+    return np.interp(ndtr(z), _LEVELS, quantiles)
 
 
-@dataclass(frozen=True)
-class SimulatorConfig:
-    """Per-class models, the score model, and where false positives may go (range m, half FOV deg)."""
+class Latent:
+    """Latent standard normals (D,) with memories ``(w, rho_slow, rho_fast)`` (D, 3): the sum of a slow and a
+    fast AR(1) process (variances w, 1 - w), stepped once a frame; each step takes normals (2, D)."""
 
-    classes: dict[str, ClassModel] = field(default_factory=_default_classes)
-    tp_logit: float = 1.5
-    tp_quality: float = 0.5
-    fp_logit: float = -1.0
-    score_sigma: float = 1.0
-    fp_range: tuple[float, float] = (5.0, 45.0)
-    fp_half_fov_deg: float = 40.0
-    fp_ground_clearance: float = 0.4
+    def __init__(self, memory: NDArray[np.float64], eps: NDArray[np.float64]) -> None:
+        m = np.atleast_2d(memory)
+        self.w, self.rs, self.rf = m[:, 0], m[:, 1], m[:, 2]
+        self.slow, self.fast = eps[0].copy(), eps[1].copy()
+
+    def step(self, eps: NDArray[np.float64]) -> None:
+        self.slow = self.rs * self.slow + np.sqrt(1 - self.rs**2) * eps[0]
+        self.fast = self.rf * self.fast + np.sqrt(1 - self.rf**2) * eps[1]
+
+    @property
+    def value(self) -> NDArray[np.float64]:
+        return np.sqrt(self.w) * self.slow + np.sqrt(1 - self.w) * self.fast
 
 
-def _sigmoid(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    return 1.0 / (1.0 + np.exp(-x))
+class _Out:
+    """Detections collected for a sequence: lidar boxes, scores, classes, frames."""
+
+    def __init__(self) -> None:
+        self.boxes: list[NDArray[np.float64]] = []
+        self.scores: list[float] = []
+        self.classes: list[str] = []
+        self.frames: list[int] = []
+
+    def add(self, box: NDArray[np.float64], score: float, cls: str, frame: int) -> None:
+        self.boxes.append(box)
+        self.scores.append(score)
+        self.classes.append(cls)
+        self.frames.append(frame)
 
 
-def detection_probability(
-    model: ClassModel,
-    ranges: NDArray[np.float64],
-    occluded: NDArray[np.int64],
+def _apply_errors(gt: NDArray[np.float64], e: NDArray[np.float64], flip: bool) -> NDArray[np.float64]:
+    """A detected box from its labelled box (7,) and errors (7,) (``fit.box_errors``)."""
+    az = np.arctan2(gt[1], gt[0])
+    c, s = np.cos(az), np.sin(az)
+    d = gt.copy()
+    d[3:6] = gt[3:6] * np.exp(e[3:6])
+    two = np.vstack([gt, d])
+    radial = e[0] + 0.5 * float(np.diff(ray_extent(two, np.full(2, gt[6])))[0])
+    d[0] += c * radial - s * e[1]
+    d[1] += s * radial + c * e[1]
+    d[2] += e[2]
+    d[6] = float(wrap_angle(gt[6] + e[6] + np.pi * flip))
+    return d
+
+
+def _simulate_track(
+    rng: np.random.Generator,
+    cm: ClassModel,
+    cls: str,
+    frames: NDArray[np.int64],
+    boxes: NDArray[np.float64],
+    cells: NDArray[np.int64],
+    p_hit: Callable[[int, bool, int], float],  # row, continues the previous frame, run age (fit.run_age)
+    hidden: float,
+    out: _Out,
+) -> None:
+    """One labelled track (rows sorted by frame): chain, errors, flips and scores."""
+    n = len(frames)
+    u = rng.random((n, 2))
+    eps = rng.standard_normal((n, 2, 9))
+    if rng.random() < hidden:
+        return
+    err_q = np.asarray(cm.errors.quantiles)
+    score_q = np.asarray(cm.score.quantiles)
+    memory = np.vstack([cm.errors.memory, [cm.score.memory], [cm.errors.scale_memory]])
+    sigma = cm.errors.scale_sigma
+    rbin = cells[:, 0]
+    qbin = quality_bin(cells[:, 0], cells[:, 1], cells[:, 2])
+    chol = np.linalg.cholesky(np.asarray(cm.errors.correlation))
+    lat = Latent(memory, eps[0])
+    det = flip = False
+    age = 0
+    for i in range(n):
+        cont = i > 0 and frames[i] == frames[i - 1] + 1
+        if cont:
+            lat.step(eps[i])
+        elif i > 0:
+            lat = Latent(memory, eps[i])
+        z = lat.value
+        z[:7] = ndtri(np.clip(mixture_cdf(chol @ z[:7] * np.exp(sigma * z[8]), sigma), 1e-9, 1 - 1e-9))
+        if not cont:
+            age = 0
+        elif det:
+            age = age - 1 if age < 0 else -1
+        else:
+            age = age + 1 if age > 0 else 1
+        det = bool(u[i, 0] < p_hit(i, cont, age))
+        flip_p = cm.errors.flip_stay if (cont and flip) else cm.errors.flip_start[rbin[i]]
+        flip = bool(u[i, 1] < flip_p)
+        if det:
+            e = np.array([_from_latent(z[j], err_q[qbin[i], j]) for j in range(7)])
+            out.add(
+                _apply_errors(boxes[i], e, flip),
+                float(_from_latent(z[7], score_q[qbin[i]])),
+                cls,
+                int(frames[i]),
+            )
+
+
+def _cells(cm: ClassModel, boxes: NDArray[np.float64], rows: pd.DataFrame) -> NDArray[np.int64]:
+    r = bin_index(np.hypot(boxes[:, 0], boxes[:, 1]), cm.range_edges)
+    occ = np.clip(rows["occluded"].to_numpy(np.int64), 0, 3)
+    trunc = (rows["truncated"].to_numpy(np.float64) > 0).astype(np.int64)
+    return np.column_stack([r, occ, trunc])
+
+
+def _class_tracks(
+    seed: int,
+    seq: str,
+    cm: ClassModel,
+    cls: str,
+    labels: pd.DataFrame,
+    boxes: NDArray[np.float64],
     n_points: NDArray[np.float64] | None,
-) -> NDArray[np.float64]:
-    """Probability (M,) that each object is detected from its BEV range (m), occlusion level and points."""
-    p = model.max_recall * _sigmoid(-(ranges - model.range_half) / model.range_width)
-    p = p * np.asarray(model.occlusion_factor)[np.clip(occluded, 0, 3)]
-    if n_points is not None:
-        p = p * (1.0 - np.exp(-n_points / model.points_scale))
-    return p
-
-
-def _false_positive_centres(
-    rng: np.random.Generator,
-    n: int,
-    cfg: SimulatorConfig,
-    points: NDArray[np.float32] | None,
-    gt_boxes: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """(n, 3) ground-level anchor points for false positives (see the module docstring)."""
-    lo, hi = cfg.fp_range
-    if points is not None and len(points):
-        p = np.asarray(points[:, :3], dtype=np.float64)
-        r = np.hypot(p[:, 0], p[:, 1])
-        ground = float(np.percentile(p[:, 2], 5))
-        ok = (r > lo) & (r < hi) & (p[:, 0] > 0) & (p[:, 2] > ground + cfg.fp_ground_clearance)
-        ok &= np.abs(np.degrees(np.arctan2(p[:, 1], p[:, 0]))) < cfg.fp_half_fov_deg
-        cand = np.nonzero(ok)[0]
-        if len(gt_boxes) and len(cand):
-            cand = cand[points_in_boxes(p[cand], gt_boxes, margin=0.5) < 0]
-        if len(cand):
-            pick = p[cand[rng.integers(0, len(cand), n)]]
-            return np.column_stack([pick[:, :2], np.full(n, ground)])
-    if len(gt_boxes):
-        base = gt_boxes[rng.integers(0, len(gt_boxes), n)]
-        ang = rng.uniform(-np.pi, np.pi, n)
-        dist = rng.uniform(2.0, 6.0, n)
-        return np.column_stack(
-            [base[:, 0] + dist * np.cos(ang), base[:, 1] + dist * np.sin(ang), base[:, 2] - 0.5 * base[:, 5]]
-        )
-    rr = rng.uniform(lo, min(hi, 40.0), n)
-    az = np.radians(rng.uniform(-cfg.fp_half_fov_deg, cfg.fp_half_fov_deg, n))
-    return np.column_stack([rr * np.cos(az), rr * np.sin(az), np.full(n, -1.73)])
-
-
-@dataclass(frozen=True)
-class FrameDetections:
-    """Simulated detections of one frame: lidar boxes (M, 7), scores (M,), classes (M,), and for each the
-    ground-truth track id it came from (-1 for false positives)."""
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    classes: NDArray[np.str_]
-    source_track: NDArray[np.int64]
-
-
-def simulate_frame(
-    rng: np.random.Generator,
-    cfg: SimulatorConfig,
-    gt_boxes: NDArray[np.float64],
-    gt_classes: NDArray[np.str_],
-    gt_occluded: NDArray[np.int64],
-    gt_track_ids: NDArray[np.int64],
-    points: NDArray[np.float32] | None,
-) -> FrameDetections:
-    """Detections of one frame from its labelled objects (lidar boxes (M, 7)) and scan (N, 4) or None."""
-    n_points = None
-    if points is not None and len(gt_boxes):
-        n_points = np.bincount(points_in_boxes(points, gt_boxes) + 1, minlength=len(gt_boxes) + 1)[1:]
-    boxes, scores, classes, src = [], [], [], []
-    for cls, model in cfg.classes.items():
-        sel = np.nonzero(gt_classes == cls)[0]
-        b = gt_boxes[sel]
-        ranges = np.hypot(b[:, 0], b[:, 1])
-        p = detection_probability(
-            model, ranges, gt_occluded[sel], None if n_points is None else n_points[sel].astype(np.float64)
-        )
-        hit = rng.random(len(sel)) < p
-        k = int(hit.sum())
-        d = b[hit].copy()
-        sigma = model.centre_sigma + model.centre_sigma_per_m * ranges[hit]
-        d[:, :3] += rng.normal(0.0, 1.0, (k, 3)) * sigma[:, None]
-        d[:, 3:6] *= np.exp(rng.normal(0.0, model.size_sigma, (k, 3)))
-        flip = rng.random(k) < model.flip_prob
-        d[:, 6] = wrap_angle(d[:, 6] + np.radians(rng.normal(0.0, model.yaw_sigma_deg, k)) + np.pi * flip)
-        ph = np.clip(p[hit], 1e-6, 1 - 1e-6)
-        logit = cfg.tp_logit + cfg.tp_quality * np.log(ph / (1 - ph))
-        s = _sigmoid(logit + rng.normal(0, cfg.score_sigma, k))
-        n_fp = int(rng.poisson(model.fp_per_frame))
-        fp = np.zeros((n_fp, 7))
-        if n_fp:
-            anchor = _false_positive_centres(rng, n_fp, cfg, points, gt_boxes)
-            dims = np.asarray(model.mean_size) * np.exp(rng.normal(0.0, 0.08, (n_fp, 3)))
-            fp[:, :2] = anchor[:, :2]
-            fp[:, 2] = anchor[:, 2] + 0.5 * dims[:, 2]
-            fp[:, 3:6] = dims
-            fp[:, 6] = rng.uniform(-np.pi, np.pi, n_fp)
-        s_fp = _sigmoid(cfg.fp_logit + rng.normal(0, cfg.score_sigma, n_fp))
-        boxes += [d, fp]
-        scores += [s, s_fp]
-        classes += [np.full(k + n_fp, cls)]
-        src += [gt_track_ids[sel][hit], np.full(n_fp, -1, dtype=np.int64)]
-    return FrameDetections(
-        np.concatenate(boxes).reshape(-1, 7),
-        np.concatenate(scores),
-        np.concatenate(classes).astype(np.str_),
-        np.concatenate(src).astype(np.int64),
+    out: _Out,
+) -> None:
+    """Detections of the class's labelled tracks and of its neighbour types' tracks."""
+    ch = cm.detect
+    sigma = ch.detectability_sigma
+    first, stay, rec = (
+        conditional_logit(np.asarray(t), sigma) for t in (ch.p_first, ch.p_stay, ch.p_recover)
     )
+    factor = np.asarray(ch.points_factor) if (n_points is not None and ch.points_factor) else None
+    for stream, types in ((0, (cls,)), (1, cm.neighbour.types)):
+        sel = np.nonzero(labels["type"].isin(list(types)).to_numpy())[0]
+        if len(sel) == 0:
+            continue
+        tracks = labels["track_id"].to_numpy(np.int64)[sel]
+        for tid in np.unique(tracks):
+            rows = sel[tracks == tid]
+            rows = rows[np.argsort(labels["frame"].to_numpy(np.int64)[rows], kind="stable")]
+            fr = labels["frame"].to_numpy(np.int64)[rows]
+            cells = _cells(cm, boxes[rows], labels.iloc[rows])
+            b = boxes[rows]
+            scale = np.ones(len(rows))
+            if factor is not None and stream == 0:
+                scale = factor[bin_index(n_points[rows], ch.points_edges)]  # type: ignore[index]
+
+            rng = np.random.default_rng([seed, int(seq), stream, int(tid)])
+            shift = sigma * rng.standard_normal()
+
+            def p_hit(
+                i: int, cont: bool, age: int, cells=cells, scale=scale, stream=stream, shift=shift
+            ) -> float:
+                if stream == 1:
+                    nb = cm.neighbour
+                    return nb.p_first if not cont else (nb.p_recover if age > 0 else nb.p_stay)
+                r, o, t = cells[i]
+                if not cont:
+                    return float(expit(first[r, o, t] + shift))
+                if age < 0:
+                    f_miss = ch.miss_age_factor[min(-age, len(ch.miss_age_factor)) - 1]
+                    p_miss = (1.0 - expit(stay[r, o, t] + shift)) * f_miss
+                    return float(np.clip((1.0 - p_miss) * scale[i], 0.0, 1.0))
+                f_age = ch.recover_age_factor[min(age, len(ch.recover_age_factor)) - 1]
+                return float(min(1.0, expit(rec[r, o, t] + shift) * f_age * scale[i]))
+
+            near = int(cells[:, 0].min())
+            hidden = float(ch.p_hidden[near]) if stream == 0 else 0.0
+            _simulate_track(rng, cm, cls, fr, b, cells, p_hit, hidden, out)
+
+
+def structure_points(points: NDArray[np.float32], gt_boxes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Scan points (K, 3) in the camera's view on structure above the ground, outside labelled boxes,
+    with the ground height in the last column's place (K, 3: x, y, ground z)."""
+    p = np.asarray(points[:, :3], dtype=np.float64)
+    ground = float(np.percentile(p[:, 2], 5))
+    ok = (p[:, 0] > 0) & (p[:, 2] > ground + STRUCTURE_CLEARANCE)
+    ok &= np.abs(np.arctan2(p[:, 1], p[:, 0])) < np.radians(40.0)
+    cand = np.nonzero(ok)[0]
+    if len(gt_boxes) and len(cand):
+        cand = cand[points_in_boxes(p[cand], gt_boxes, margin=0.5) < 0]
+    return np.column_stack([p[cand, :2], np.full(len(cand), ground)])
+
+
+def _false_positives(
+    seed: int,
+    seq: str,
+    n_frames: int,
+    cm: ClassModel,
+    cls: str,
+    labels: pd.DataFrame,
+    boxes: NDArray[np.float64],
+    structure: Callable[[int], NDArray[np.float64] | None],
+    out: _Out,
+) -> None:
+    """False-positive tracks of one class over the sequence (births per frame, each followed to its end)."""
+    fp = cm.fp
+    frames = labels["frame"].to_numpy(np.int64)
+    tids = labels["track_id"].to_numpy(np.int64)
+    types = labels["type"].to_numpy(str)
+    where = {(int(t), int(f)): i for i, (t, f) in enumerate(zip(tids, frames, strict=True))}
+    life_p = np.asarray(fp.lifetime) / np.sum(fp.lifetime)
+    score_q = np.asarray(fp.score.quantiles)
+    memory = np.asarray(fp.score.memory)
+    by_frame = {int(f): np.nonzero(frames == f)[0] for f in np.unique(frames)}
+    for f in range(n_frames):
+        rng = np.random.default_rng([seed, int(seq), 2, f, DETECTED_CLASSES.index(cls)])
+        objs = by_frame.get(f, np.zeros(0, dtype=np.int64))
+        rates = np.array([fp.birth_per_object.get(str(t), fp.birth_default) for t in types[objs]])
+        n_anchor = rng.poisson(rates) if len(objs) else np.zeros(0, dtype=np.int64)
+        anchors = np.repeat(objs, n_anchor)
+        n_free = int(rng.poisson(fp.birth_free))
+        for k in range(len(anchors) + n_free):
+            life = int(rng.choice(len(life_p), p=life_p)) + 1
+            u = rng.random(6)
+            sign = 1.0 if u[5] < 0.5 else -1.0
+            z_s = rng.standard_normal((life, 2, 1))
+            jit = rng.normal(0.0, fp.jitter, (life, 2))
+            dims = np.array([np.interp(u[2], _LEVELS, fp.size[j]) for j in range(3)])
+            b_life = LIFETIME_BINS.index(next(b for b in LIFETIME_BINS if b[0] <= life <= b[1]))
+            if k < len(anchors):
+                dist = np.interp(u[0], _LEVELS, fp.offset_distance)
+                bearing = sign * np.interp(u[1], _LEVELS, fp.offset_bearing)
+                dyaw = np.interp(u[3], _LEVELS, fp.yaw_offset)
+                base = None
+            else:
+                base = free_anchor(structure(f), u, fp.free_range, fp.free_azimuth)
+            lat = Latent(memory, z_s[0])
+            last = boxes[anchors[k]] if k < len(anchors) else None
+            for j in range(life):
+                g = f + j
+                if g >= n_frames:
+                    break
+                if j > 0:
+                    lat.step(z_s[j])
+                box = np.zeros(7)
+                box[3:6] = dims
+                if base is None:
+                    i = where.get((int(tids[anchors[k]]), g))
+                    if i is not None:
+                        last = boxes[i]
+                    ang = last[6] + bearing  # type: ignore[index]
+                    box[0] = last[0] + dist * np.cos(ang) + jit[j, 0]  # type: ignore[index]
+                    box[1] = last[1] + dist * np.sin(ang) + jit[j, 1]  # type: ignore[index]
+                    box[2] = last[2] - 0.5 * last[5] + 0.5 * dims[2]  # type: ignore[index]
+                    box[6] = float(wrap_angle(last[6] + dyaw))  # type: ignore[index]
+                else:
+                    box[:2] = base[:2] + jit[j]
+                    box[2] = base[2] + 0.5 * dims[2]
+                    box[6] = base[3]
+                out.add(box, float(_from_latent(lat.value[0], score_q[b_life])), cls, g)
+
+
+def free_anchor(
+    structure: NDArray[np.float64] | None,
+    u: NDArray[np.float64],
+    ranges: Sequence[float],
+    azimuths: Sequence[float],
+) -> NDArray[np.float64]:
+    """(x, y, ground z, yaw) of a free false positive: on scan structure in the fitted range span when the
+    frame has a scan, else at the fitted range / azimuth quantiles."""
+    yaw = (u[4] * 2.0 - 1.0) * np.pi
+    if structure is not None and len(structure):
+        r = np.hypot(structure[:, 0], structure[:, 1])
+        ok = np.nonzero((r >= ranges[0]) & (r <= ranges[-1]))[0]
+        pick = structure[ok[int(u[0] * len(ok))]] if len(ok) else structure[int(u[0] * len(structure))]
+        return np.array([pick[0], pick[1], pick[2], yaw])
+    r = np.interp(u[0], _LEVELS, ranges)
+    az = np.interp(u[1], _LEVELS, azimuths)
+    return np.array([r * np.cos(az), r * np.sin(az), GROUND_Z, yaw])
 
 
 def simulate_sequence(
-    root: TrackingRoot, seq: str, cfg: SimulatorConfig, seed: int, calib: Calib | None = None
+    root: TrackingRoot, seq: str, model: DetectorModel, seed: int, calib: Calib | None = None
 ) -> pd.DataFrame:
-    """Simulated detections of one sequence as KITTI result rows (18 columns, camera frame, track id -1)."""
+    """Simulated detections of one sequence as KITTI result rows (18 columns, camera frame, track id -1),
+    sorted by frame."""
     calib = calib or root.calib(seq)
     labels = root.labels(seq)
-    labels = labels[labels["type"].isin(list(cfg.classes))].reset_index(drop=True)
-    boxes_all = labels_to_lidar_boxes(labels, calib) if len(labels) else np.zeros((0, 7))
-    frames_all = labels["frame"].to_numpy(np.int64)
+    labels = labels[labels["type"] != "DontCare"].reset_index(drop=True)
+    boxes = labels_to_lidar_boxes(labels, calib) if len(labels) else np.zeros((0, 7))
+    n_frames = root.num_frames(seq)
     scans = set(root.scan_frames(seq)) if root.has_scans(seq) else set()
-    parts = []
-    for frame in range(root.num_frames(seq)):
-        rows = np.nonzero(frames_all == frame)[0]
-        rng = np.random.default_rng([seed, int(seq), frame])
-        points = root.read_scan(seq, frame) if frame in scans else None
-        det = simulate_frame(
-            rng,
-            cfg,
-            boxes_all[rows],
-            labels["type"].to_numpy(np.str_)[rows],
-            labels["occluded"].to_numpy(np.int64)[rows],
-            labels["track_id"].to_numpy(np.int64)[rows],
-            points,
-        )
-        if len(det.boxes):
-            rows_out = lidar_boxes_to_labels(det.boxes, calib, det.classes, frames=frame, scores=det.scores)
-            parts.append(rows_out)
-    if not parts:
+    frames = labels["frame"].to_numpy(np.int64)
+    n_points = None
+    if scans:
+        n_points = np.zeros(len(labels))
+        for f in np.unique(frames):
+            if int(f) in scans:
+                rows = np.nonzero(frames == f)[0]
+                inside = points_in_boxes(root.read_scan(seq, int(f)), boxes[rows])
+                n_points[rows] = np.bincount(inside + 1, minlength=len(rows) + 1)[1:]
+    cache: dict[int, NDArray[np.float64] | None] = {}
+
+    def structure(f: int) -> NDArray[np.float64] | None:
+        if f not in scans:
+            return None
+        if f not in cache:
+            cache.clear()
+            cache[f] = structure_points(root.read_scan(seq, f), boxes[frames == f])
+        return cache[f]
+
+    out = _Out()
+    for cls, cm in model.classes.items():
+        _class_tracks(seed, seq, cm, cls, labels, boxes, n_points, out)
+        _false_positives(seed, seq, n_frames, cm, cls, labels, boxes, structure, out)
+    if not out.boxes:
         return lidar_boxes_to_labels(np.zeros((0, 7)), calib, [], scores=np.zeros(0))
-    return pd.concat(parts, ignore_index=True)
+    order = np.argsort(np.asarray(out.frames), kind="stable")
+    return lidar_boxes_to_labels(
+        np.asarray(out.boxes)[order],
+        calib,
+        [out.classes[i] for i in order],
+        frames=np.asarray(out.frames)[order],
+        scores=np.asarray(out.scores)[order],
+    )
 
 
 def write_simulated_detections(
     root: TrackingRoot,
     out: str | Path,
     sequences: Sequence[str],
-    cfg: SimulatorConfig | None = None,
+    model: DetectorModel | None = None,
     seed: int = 0,
     ab3dmot: bool = True,
+    advance: Callable[[int], None] | None = None,
 ) -> list[Path]:
     """Write ``OUT/SSSS.txt`` (KITTI results) and, with ``ab3dmot``, ``OUT/ab3dmot/SSSS.txt`` (AB3DMOT csv)
-    for each sequence; returns the KITTI result paths."""
-    cfg = cfg or SimulatorConfig()
+    for each sequence (``model`` None: the bundled one); ``advance(n)`` after each sequence of n frames.
+    Returns the KITTI result paths."""
+    model = model or bundled_model()
     out = Path(out)
     paths = []
     for seq in sequences:
-        df = simulate_sequence(root, seq, cfg, seed)
+        df = simulate_sequence(root, seq, model, seed)
         write_tracking_labels(out / f"{seq}.txt", df)
         if ab3dmot:
             write_ab3dmot_detections(out / "ab3dmot" / f"{seq}.txt", df[df["type"].isin(DETECTED_CLASSES)])
         paths.append(out / f"{seq}.txt")
+        if advance is not None:
+            advance(root.num_frames(seq))
     return paths
