@@ -1,4 +1,6 @@
-"""`dft bench`: every bundled tracker on val and its hard set; `dft demo`: the embedded bench, briefly."""
+"""`dft bench`: every bundled tracker on val and its two hard sets; `dft demo`: the embedded bench, briefly.
+
+Both write only into ``--out`` (default ``./bench_out`` and ``./demo_out``), never into ROOT or DETS."""
 
 from __future__ import annotations
 
@@ -12,21 +14,29 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_bench.bench import BenchConfig, BenchResult, full_config, run_bench
+from dft_bench.bench_report import skipped_groups
 
 
 def _summary_table(result: BenchResult) -> Table:
-    """Car / pedestrian HOTA on val and hard (the primary similarity) and frames per second."""
+    """Car / pedestrian HOTA on every set (the primary similarity) and frames per second."""
     table = Table(title=f"HOTA (%), {next(iter(result.by_sim))} similarity")
     classes = list(next(iter(next(iter(result.results.values())).values())))
     table.add_column("tracker", no_wrap=True)
+    short = {"val": "val", "hard": "hard", "hard_gaussian": "gauss"}
     for ds in result.results:
         for c in classes:
-            table.add_column(f"{ds} {c}", justify="right")
-    table.add_column("frames/s", justify="right")
+            table.add_column(f"{short.get(ds, ds)} {c[:3]}", justify="right")
+    table.add_column("fps", justify="right")
     for key in result.results["val"]:
         cells = [f"{result.results[ds][key][c]['HOTA']:.2f}" for ds in result.results for c in classes]
-        table.add_row(key, *cells, f"{result.timings['val'][key]['fps']:.0f}")
+        fps = result.timings["val"][key]["fps"]
+        table.add_row(key, *cells, f"{fps:.1f}" if fps < 10 else f"{fps:.0f}")
     return table
+
+
+def _print_skipped(result: BenchResult) -> None:
+    for why, keys in skipped_groups(result.skipped).items():
+        console.print(f"n/a (not run): {', '.join(keys)}: {why}", highlight=False, soft_wrap=True)
 
 
 def _run(
@@ -50,45 +60,51 @@ def _run(
 
 
 _ROOT_HELP = "KITTI tracking root (default: the embedded synthetic val)."
+_SEED_HELP = "Random seed S (world, hard sets S and S+1, detections, bootstrap)."
+_OUT_HELP = "Output folder (results, plots); not inside ROOT or DETS."
 _DETS_HELP = "Detections of val (DETS/SSSS.txt, KITTI results or AB3DMOT csv); default simulated."
 
 
 def bench(
     root: Annotated[Path | None, typer.Argument(help=_ROOT_HELP)] = None,
-    out: Annotated[Path, typer.Option(help="Output folder (results, plots).")] = Path("bench"),
+    out: Annotated[Path, typer.Option(help=_OUT_HELP)] = Path("bench_out"),
     full: Annotated[bool, typer.Option(help="A serious run: 5 x 150 frames, full lidar resolution.")] = False,
     dets: Annotated[Path | None, typer.Option(help=_DETS_HELP)] = None,
     split: Annotated[str, typer.Option(help="With ROOT: the named split evaluated.")] = "paper",
     seqs: Annotated[str | None, typer.Option(help="With ROOT: sequences, e.g. '16,17'.")] = None,
-    seed: Annotated[int, typer.Option(help="Random seed (synthetic world, hard set, detections).")] = 0,
+    seed: Annotated[int, typer.Option(help=_SEED_HELP)] = 0,
     model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
-    """Run every tracker x flow source on val and on its hard set; write results.json / results.md / plots."""
+    """Run every tracker x flow source on val and its two hard sets; write results.json (with 95%
+    paired-bootstrap intervals), results.md, plots."""
     config = replace(full_config() if full else BenchConfig(), with_model=model)
     result = _run(out, root, config, seed, split, seqs, dets)
     console.print(_summary_table(result))
-    for note in result.notes:
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    _print_skipped(result)
     where = f"results: {out / 'results.json'}, {out / 'results.md'}, plots: {out / 'plots'}"
     console.print(where, soft_wrap=True)
 
 
 def demo(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("dft-demo"),
+    out: Annotated[Path, typer.Option(help="Output folder (results, plots).")] = Path("demo_out"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
-    """The embedded benchmark in a few minutes: a synthetic val, its hard set, every tracker, HOTA."""
-    console.print("dft demo: synthetic KITTI val -> hard set -> simulated detections -> trackers -> HOTA")
+    """The embedded benchmark in a few minutes: a synthetic val, its two hard sets, every tracker, HOTA."""
+    console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
+                  "HOTA with 95% intervals")
     result = _run(out, None, replace(BenchConfig(), with_model=model), seed, "paper", None, None)
     console.print(_summary_table(result))
     res = result.results
-    if "ab3dmot" in res["val"] and "detflowtrack+oracle" in res["val"]:
-        for key in ("ab3dmot", "detflowtrack+oracle"):
-            v, h = res["val"][key]["car"]["HOTA"], res["hard"][key]["car"]["HOTA"]
-            console.print(f"{key}: car HOTA val {v:.2f} -> hard {h:.2f} ({h - v:+.2f})")
-    for note in result.notes:
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
+    drops = next(iter(result.drops.values()), {})
+    for key in ("ab3dmot", "detflowtrack+oracle"):
+        if key not in res["val"] or not drops:
+            continue
+        changes = [f"{ds} {res[ds][key]['car']['HOTA']:.2f} ({d[key]['HOTA']:+.2f} "
+                   f"[{d[key]['HOTA_ci'][0]:+.1f}, {d[key]['HOTA_ci'][1]:+.1f}])" for ds, d in drops.items()]
+        console.print(f"{key}: car HOTA val {res['val'][key]['car']['HOTA']:.2f} -> {', '.join(changes)}",
+                      highlight=False)
+    _print_skipped(result)
     if not model:
         console.print("detflowtrack+model left out (--no-model)")
     console.print(f"full tables: {out / 'results.md'}", soft_wrap=True)

@@ -1,25 +1,34 @@
-"""`dft bench`: every bundled tracker x flow source on a validation split and its hard set, scored with
-HOTA (3D and 2D similarity), with tracking speed; `dft demo` runs the embedded version.
+"""`dft bench`: every bundled tracker x flow source on a validation split and its two hard sets, scored
+with HOTA (3D and 2D similarity) and paired-bootstrap intervals, with tracking speed; `dft demo` runs the
+embedded version. See docs/bench.md.
+
+Sets (``DATASETS``): ``val``; ``hard``, the paper's text (uniform: 0-0.5 m, 0-20 deg, ``dft hardset ROOT
+OUT --seed S``); ``hard_gaussian``, the authors' released code (sigma 0.5 m and 10 deg, unclipped,
+``dft hardset ROOT OUT --dist gaussian --seed S+1``). Both are made from val's root.
 
 Layout of OUT:
-- ``data/val`` (embedded only: the synthetic validation root), ``data/hard`` (its hard set);
+- ``data/val`` (embedded only: the synthetic validation root), ``data/hard``, ``data/hard_gaussian``;
 - ``dets/<dataset>/SSSS.txt`` simulated detections (KITTI results), ``dets/<dataset>_model`` the joint
   model's own detections;
 - ``trackers/<dataset>/<key>/data/SSSS.txt`` tracker outputs (TrackEval layout);
-- ``results.json`` ``{"val": eval JSON, "hard": eval JSON}`` with 3D similarity, ``results_2d.json`` the
-  same in 2D (the official KITTI mode), ``timings.json``, ``results.md``, ``plots/hota_<dataset>_<sim>.png``.
+- ``results.json`` ``{dataset: eval JSON}`` with 3D similarity, each HOTA / DetA / AssA followed by its
+  ``*_ci`` interval; ``results_2d.json`` the same in 2D (the official KITTI mode); ``bootstrap.json``
+  (units, resamples, differences to ab3dmot); ``timings.json``; ``results.md``;
+  ``plots/hota_<dataset>_<sim>.png``.
 
 With a KITTI ROOT the chosen split is "val"; ``--dets`` replaces the simulated detections of val (the
-hard set's scans are perturbed, so its detections are always simulated from its own labels, or the
-model's). Reruns reuse a synthetic root made with the same options and seed, and the hard set resumes.
+hard sets' scans are perturbed, so their detections are always simulated from their own labels, or the
+model's). A root without scans runs ab3dmot only: the flow-based trackers need the points. Reruns reuse
+a synthetic root made with the same options and seed, and the hard sets resume.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -27,7 +36,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dft_bench.detections import SimulatorConfig, write_simulated_detections
+from dft_bench.bench_report import results_markdown, write_plots
+from dft_bench.detections import DetectorModel, write_simulated_detections
+from dft_bench.eval import evaluate
+from dft_bench.eval.bootstrap import (
+    CI_FIELDS,
+    BootstrapConfig,
+    UnitCounts,
+    paired_intervals,
+    percentile_interval,
+    resample_weights,
+    unit_counts,
+)
+from dft_bench.eval.runner import evaluate_units
 from dft_bench.trackers.flow_sources import FlowSource, ModelFlow
 from dft_bench.trackers.runner import RunSummary, parse_tracker_key, run_tracker
 from dft_data.atomic import write_json, write_text
@@ -36,31 +57,45 @@ from dft_data.hardset import HardsetConfig, make_hardset
 from dft_data.kitti import TrackingRoot, lidar_boxes_to_labels, resolve_sequences, write_tracking_labels
 from dft_data.synth import SynthConfig, synthesize
 
-DATASETS = ("val", "hard")
-BASELINE_KEYS = ("ab3dmot", "translation+oracle", "detflowtrack+oracle", "detflowtrack+icp")
+DATASETS = ("val", "hard", "hard_gaussian")
+#: The hard sets' seeds are ``--seed`` plus these.
+HARD_SEED_OFFSETS = {"hard": 0, "hard_gaussian": 1}
+BASELINE = "ab3dmot"
+BASELINE_KEYS = (BASELINE, "translation+oracle", "detflowtrack+oracle", "detflowtrack+icp")
 MODEL_KEY = "detflowtrack+model"
 SIMS = ("3d", "2d")
 CLASSES = ("car", "pedestrian")
-#: The paper's Table III (KITTI val, car HOTA): AB3DMOT 43.34 -> DetFlowTrack 64.64 on the hard set.
-PAPER_HARD_CAR_HOTA = {"ab3dmot": 43.34, "detflowtrack": 64.64}
+#: The bootstrap's stream: ``numpy.random.default_rng([seed, BOOTSTRAP_STREAM])``.
+BOOTSTRAP_STREAM = 0xB007
 
 
 def _default_synth() -> SynthConfig:
-    return SynthConfig(n_seqs=2, n_frames=30, first_seq=16, azimuth_step_deg=0.35)
+    return SynthConfig(n_seqs=4, n_frames=25, first_seq=16, azimuth_step_deg=0.35)
+
+
+def _gaussian_hardset() -> HardsetConfig:
+    return HardsetConfig(dist="gaussian", sigma_trans=0.5, sigma_yaw_deg=10.0, clip_sigmas=None)
 
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """What the bench runs: the synthetic val (embedded mode), hard set, simulated detections, the
-    detection score threshold every tracker uses, similarity modes and classes evaluated."""
+    """What the bench runs: the synthetic val (embedded mode), the two hard sets, the detector model the
+    detections are simulated from (None: the bundled fitted one), the detection score threshold every
+    tracker uses (None: none, every detection reaches every tracker, AB3DMOT's published rule),
+    similarity modes, classes and the bootstrap."""
 
     synth: SynthConfig = field(default_factory=_default_synth)
     hardset: HardsetConfig = field(default_factory=HardsetConfig)
-    simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
-    min_score: float = 0.5
+    hardset_gaussian: HardsetConfig = field(default_factory=_gaussian_hardset)
+    detector: DetectorModel | None = None
+    min_score: float | None = None
     sims: tuple[str, ...] = SIMS
     classes: tuple[str, ...] = CLASSES
     with_model: bool = True
+    bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
+
+    def hard_configs(self) -> dict[str, HardsetConfig]:
+        return {"hard": self.hardset, "hard_gaussian": self.hardset_gaussian}
 
 
 def full_config() -> BenchConfig:
@@ -82,14 +117,24 @@ def model_status() -> tuple[Any | None, str]:
 
 @dataclass
 class BenchResult:
-    """Scores (3D in ``results``, every sim in ``by_sim``), timings and notes of one bench run."""
+    """One bench run. ``results`` the primary similarity's scores, ``by_sim`` every similarity's
+    (``{sim: {dataset: {tracker: {class: fields}}}}``, intervals included); ``differences``
+    ``{sim: {dataset: {tracker: {class: {"HOTA": d, "HOTA_ci": [lo, hi], ...}}}}}`` to ab3dmot;
+    ``drops`` ``{sim: {hard set: {tracker: {"HOTA": d, "HOTA_ci": [..]}}}}`` car HOTA hard minus val;
+    ``units`` the bootstrap's unit names; ``skipped`` trackers not run and why; ``hard_seeds`` each hard
+    set's seed; ``baseline`` the tracker the differences are to."""
 
     out: Path
     results: dict[str, Any]
     by_sim: dict[str, dict[str, Any]]
+    differences: dict[str, dict[str, Any]]
+    drops: dict[str, dict[str, Any]]
     timings: dict[str, dict[str, dict[str, float]]]
     sequences: dict[str, list[str]]
-    notes: list[str]
+    units: list[str]
+    skipped: dict[str, str]
+    hard_seeds: dict[str, int]
+    baseline: str = BASELINE
 
 
 def _synth_root(out: Path, cfg: SynthConfig, seed: int) -> Path:
@@ -101,6 +146,19 @@ def _synth_root(out: Path, cfg: SynthConfig, seed: int) -> Path:
         if same and set(m.get("sequences", {})) == set(cfg.sequence_names()):
             return out
     return synthesize(out, cfg, seed)
+
+
+def _check_out(out: Path, inputs: list[Path]) -> None:
+    """OUT must not be an input or inside one, and no input may be a folder the bench writes."""
+    o = out.resolve()
+    written = [o / "data", o / "trackers", o / "plots"] + [o / "dets" / n for n in DATASETS[1:]]
+    written += [o / "dets" / f"{n}_model" for n in DATASETS]
+    for p in inputs:
+        r = p.resolve()
+        if o == r or r in o.parents:
+            raise DftInputError(out, f"OUT must not be {p} or inside it: the bench never writes an input")
+        if any(r == w or w in r.parents for w in written):
+            raise DftInputError(p, f"an input inside what the bench writes in {out}; choose another --out")
 
 
 def model_detections(
@@ -131,6 +189,86 @@ def model_detections(
         write_tracking_labels(out / f"{seq}.txt", rows)
 
 
+def _tracker_keys(
+    cfg: BenchConfig, seqs: list[str], no_scans: list[str], log: Callable[[str], None]
+) -> tuple[list[str], dict[str, str], Any | None]:
+    """The keys to run, those skipped with the reason, and the model (None unless it runs)."""
+    flow_keys = [k for k in BASELINE_KEYS if k != BASELINE] + ([MODEL_KEY] if cfg.with_model else [])
+    if no_scans:
+        where = "the root has" if no_scans == seqs else f"sequences {', '.join(no_scans)} have"
+        why = f"{where} no lidar scans, and flow-based trackers need the points"
+        log(f"{', '.join(flow_keys)} not run: {why}")
+        return [BASELINE], dict.fromkeys(flow_keys, why), None
+    keys = list(BASELINE_KEYS)
+    if not cfg.with_model:
+        return keys, {}, None
+    model, why = model_status()
+    if model is None:
+        log(f"{MODEL_KEY} not run: {why}")
+        return keys, {MODEL_KEY: why}, None
+    return [*keys, MODEL_KEY], {}, model
+
+
+def _track_all(
+    out: Path,
+    roots: dict[str, TrackingRoot],
+    det_dirs: dict[str, Path],
+    keys: list[str],
+    seqs: list[str],
+    cfg: BenchConfig,
+    model: Any | None,
+    log: Callable[[str], None],
+    progress: Any | None,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Run every tracker on every set; returns ``timings.json``'s content."""
+    timings: dict[str, dict[str, dict[str, float]]] = {}
+    for name, tr in roots.items():
+        trk_dir = out / "trackers" / name
+        timings[name] = {}
+        total = sum(tr.num_frames(s) for s in seqs)
+        for key in keys:
+            spec = parse_tracker_key(key, -math.inf if cfg.min_score is None else cfg.min_score)
+            dets_dir = det_dirs[name]
+            source: FlowSource | None = None
+            if key == MODEL_KEY:
+                dets_dir = out / "dets" / f"{name}_model"
+                log(f"model detections ({name})")
+                if progress is not None:
+                    det_task = progress.add_task(f"{name}: model detections", total=total)
+                    model_detections(tr, dets_dir, seqs, model, partial(progress.advance, det_task))
+                    progress.remove_task(det_task)
+                else:
+                    model_detections(tr, dets_dir, seqs, model)
+                source = ModelFlow(model)
+            task = progress.add_task(f"{name}: {key}", total=total) if progress is not None else None
+            summary: RunSummary = run_tracker(
+                tr, dets_dir, trk_dir, spec, seqs, source, (progress, task) if task is not None else None
+            )
+            if task is not None:
+                progress.remove_task(task)
+            timings[name][key] = {
+                "frames": summary.frames,
+                "seconds": round(summary.seconds, 6),
+                "fps": round(summary.fps, 1),
+            }
+    return timings
+
+
+def _with_intervals(summary: dict[str, Any], intervals: dict[str, Any]) -> dict[str, Any]:
+    """The eval JSON with each HOTA / DetA / AssA followed by its ``*_ci`` interval."""
+    out: dict[str, Any] = {}
+    for key, per_cls in summary.items():
+        out[key] = {}
+        for c, m in per_cls.items():
+            row: dict[str, Any] = {}
+            for f, v in m.items():
+                row[f] = v
+                if f in CI_FIELDS:
+                    row[f"{f}_ci"] = intervals[key][c][f"{f}_ci"]
+            out[key][c] = row
+    return out
+
+
 def run_bench(
     out: str | Path,
     root: str | Path | None = None,
@@ -144,11 +282,9 @@ def run_bench(
 ) -> BenchResult:
     """Run the whole table and write OUT (see the module docstring). ``log`` gets one line per stage;
     ``progress`` is an optional rich Progress for the tracking runs."""
-    from dft_bench.eval import evaluate
-
     cfg = config or BenchConfig()
     out = Path(out)
-    notes: list[str] = []
+    _check_out(out, [Path(p) for p in (root, dets) if p is not None])
     if root is None:
         log(f"synthesising {cfg.synth.n_seqs} sequences x {cfg.synth.n_frames} frames (seed {seed})")
         val_root = _synth_root(out / "data" / "val", cfg.synth, seed)
@@ -157,17 +293,13 @@ def run_bench(
         val_root = Path(root)
         tr = TrackingRoot(val_root)
         val_seqs = resolve_sequences(split, seqs, available=[s for s in tr.sequences() if tr.has_labels(s)])
-    log(f"hard set of {', '.join(val_seqs)}")
-    hard_root = out / "data" / "hard"
-    make_hardset(val_root, hard_root, val_seqs, cfg.hardset, seed, progress=False)
-    roots = {"val": TrackingRoot(val_root), "hard": TrackingRoot(hard_root)}
+    roots = {"val": TrackingRoot(val_root)}
+    for name, hcfg in cfg.hard_configs().items():
+        log(f"hard set {name} ({hcfg.dist}) of {', '.join(val_seqs)}")
+        make_hardset(val_root, out / "data" / name, val_seqs, hcfg, seed + HARD_SEED_OFFSETS[name],
+                     progress=False)
+        roots[name] = TrackingRoot(out / "data" / name)
     no_scans = [s for s in val_seqs if not roots["val"].has_scans(s)]
-    if no_scans:
-        notes.append(
-            f"no scans for {', '.join(no_scans)}: there the flow-based trackers move boxes by the ego motion "
-            "only (or not at all without oxts), and detflowtrack+model is left out"
-        )
-        log(notes[-1])
 
     det_dirs: dict[str, Path] = {}
     for name, tr in roots.items():
@@ -176,157 +308,96 @@ def run_bench(
             continue
         det_dirs[name] = out / "dets" / name
         log(f"simulated detections ({name})")
-        write_simulated_detections(tr, det_dirs[name], val_seqs, cfg.simulator, seed, ab3dmot=False)
+        write_simulated_detections(tr, det_dirs[name], val_seqs, cfg.detector, seed, ab3dmot=False)
 
-    keys = list(BASELINE_KEYS)
-    model = None
-    if cfg.with_model and not no_scans:
-        model, why = model_status()
-        if model is None:
-            notes.append(f"{MODEL_KEY} skipped: {why}")
-            log(notes[-1])
-        else:
-            keys.append(MODEL_KEY)
+    keys, skipped, model = _tracker_keys(cfg, val_seqs, no_scans, log)
+    timings = _track_all(out, roots, det_dirs, keys, val_seqs, cfg, model, log, progress)
 
-    timings: dict[str, dict[str, dict[str, float]]] = {}
-    total_frames = {name: sum(tr.num_frames(s) for s in val_seqs) for name, tr in roots.items()}
-    for name, tr in roots.items():
-        trk_dir = out / "trackers" / name
-        timings[name] = {}
-        for key in keys:
-            spec = parse_tracker_key(key, cfg.min_score)
-            dets_dir = det_dirs[name]
-            source: FlowSource | None = None
-            if key == MODEL_KEY:
-                dets_dir = out / "dets" / f"{name}_model"
-                log(f"model detections ({name})")
-                if progress is not None:
-                    det_task = progress.add_task(f"{name}: model detections", total=total_frames[name])
-                    model_detections(tr, dets_dir, val_seqs, model, partial(progress.advance, det_task))
-                    progress.remove_task(det_task)
-                else:
-                    model_detections(tr, dets_dir, val_seqs, model)
-                source = ModelFlow(model)
-            task = None
-            if progress is not None:
-                task = progress.add_task(f"{name}: {key}", total=total_frames[name])
-            summary: RunSummary = run_tracker(
-                tr, dets_dir, trk_dir, spec, val_seqs, source, (progress, task) if task is not None else None
-            )
-            if task is not None:
-                progress.remove_task(task)
-            timings[name][key] = {
-                "frames": summary.frames,
-                "seconds": round(summary.seconds, 6),
-                "fps": round(summary.fps, 1),
-            }
-
-    by_sim: dict[str, dict[str, Any]] = {}
-    for sim in cfg.sims:
-        by_sim[sim] = {}
-        for name, tr in roots.items():
-            log(f"evaluating {name} ({sim})")
-            res = evaluate(
-                tr.path, out / "trackers" / name, val_seqs, sim=sim, classes=cfg.classes, trackers=keys
-            )
-            by_sim[sim][name] = res.summary
+    by_sim, differences, drops, unit_names = _evaluate_all(out, roots, keys, val_seqs, cfg, seed, log)
     primary = cfg.sims[0]
     results = by_sim[primary]
     write_json(out / "results.json", results)
     for sim in cfg.sims[1:]:
         write_json(out / f"results_{sim}.json", by_sim[sim])
+    bcfg = cfg.bootstrap
+    write_json(out / "bootstrap.json", {
+        "config": asdict(bcfg), "seed": seed, "stream": BOOTSTRAP_STREAM,
+        "units": "sequences" if unit_names == val_seqs else f"windows of about {bcfg.window_frames} frames",
+        "unit_names": unit_names, "baseline": BASELINE, "differences": differences, "car_hota_drops": drops,
+    })
     write_json(out / "timings.json", timings)
-    seq_info = {"val": val_seqs, "hard": val_seqs}
-    bench = BenchResult(out, results, by_sim, timings, seq_info, notes)
+    bench = BenchResult(out, results, by_sim, differences, drops, timings, dict.fromkeys(DATASETS, val_seqs),
+                        unit_names, skipped, {n: seed + o for n, o in HARD_SEED_OFFSETS.items()})
     write_plots(bench, cfg)
     write_text(out / "results.md", results_markdown(bench, cfg, seed, root is None))
     return bench
 
 
-def write_plots(bench: BenchResult, cfg: BenchConfig) -> list[Path]:
-    """Per-class HOTA bar plots, one PNG per dataset and similarity: ``plots/hota_<dataset>_<sim>.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from dft_data.atomic import atomic_path
-
-    paths = []
-    for sim, per_ds in bench.by_sim.items():
-        for ds, summary in per_ds.items():
-            keys = list(summary)
-            x = np.arange(len(cfg.classes))
-            width = 0.8 / max(len(keys), 1)
-            fig, ax = plt.subplots(figsize=(7, 3.6))
-            for k, key in enumerate(keys):
-                vals = [summary[key][c]["HOTA"] for c in cfg.classes]
-                bars = ax.bar(x + (k - (len(keys) - 1) / 2) * width, vals, width, label=key)
-                ax.bar_label(bars, fmt="%.1f", fontsize=7)
-            ax.set_xticks(x, cfg.classes)
-            ax.set_ylabel("HOTA (%)")
-            ax.set_ylim(0, 100)
-            ax.set_title(f"HOTA per class, {ds} ({sim} similarity)")
-            ax.legend(fontsize=7, loc="upper right")
-            fig.tight_layout()
-            path = bench.out / "plots" / f"hota_{ds}_{sim}.png"
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
-            plt.close(fig)
-            paths.append(path)
-    return paths
-
-
-def results_markdown(bench: BenchResult, cfg: BenchConfig, seed: int, embedded: bool) -> str:
-    """The results as markdown tables: HOTA / DetA / AssA / IDSW per dataset, class and tracker, then
-    frames per second."""
-    lines = ["# dft bench", ""]
-    src = (
-        f"embedded synthetic val ({cfg.synth.n_seqs} x {cfg.synth.n_frames} frames, seed {seed})"
-        if embedded
-        else f"KITTI sequences {', '.join(bench.sequences['val'])}"
-    )
-    lines += [f"Data: {src} and its hard set; detection score threshold {cfg.min_score}.", ""]
-    head = "| tracker | class | HOTA | DetA | AssA | LocA | MOTA | IDSW |"
-    for sim, per_ds in bench.by_sim.items():
-        for ds, summary in per_ds.items():
-            lines += [f"## {ds}, {sim} similarity", "", head, "|---|---|---|---|---|---|---|---|"]
-            for key, per_cls in summary.items():
-                for c, m in per_cls.items():
-                    cells = [f"{m[f]:.2f}" for f in ("HOTA", "DetA", "AssA", "LocA", "MOTA")]
-                    lines.append(f"| {key} | {c} | {' | '.join(cells)} | {int(m['IDSW'])} |")
-            lines.append("")
-    lines += claim_lines(bench)
-    lines += ["## Tracking speed (frames/s, tracker step only, no I/O)", "", "| tracker | val | hard |",
-              "|---|---|---|"]
-    for key in bench.timings["val"]:
-        fps = [f"{bench.timings[ds][key]['fps']:.1f}" for ds in DATASETS]
-        lines.append(f"| {key} | {' | '.join(fps)} |")
-    lines.append("")
-    for note in bench.notes:
-        lines.append(f"Note: {note}")
-    return "\n".join(lines) + "\n"
+def _evaluate_all(
+    out: Path,
+    roots: dict[str, TrackingRoot],
+    keys: list[str],
+    seqs: list[str],
+    cfg: BenchConfig,
+    seed: int,
+    log: Callable[[str], None],
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], list[str]]:
+    """Score every set in every similarity, with intervals from one set of resamples (the same units
+    and draws for every tracker, class, set and similarity): ``(by_sim, differences, drops, unit names)``
+    as in :class:`BenchResult`. Units are the sequences, or frame windows when there are fewer than
+    ``cfg.bootstrap.min_sequences``."""
+    bcfg = cfg.bootstrap
+    by_seq = len(seqs) >= bcfg.min_sequences
+    rng = np.random.default_rng([seed, BOOTSTRAP_STREAM])
+    weights: np.ndarray | None = None
+    unit_names: list[str] = list(seqs)
+    by_sim: dict[str, dict[str, Any]] = {}
+    differences: dict[str, dict[str, Any]] = {}
+    drops: dict[str, dict[str, Any]] = {}
+    for sim in cfg.sims:
+        by_sim[sim], differences[sim], drops[sim] = {}, {}, {}
+        samples = {}
+        for name, tr in roots.items():
+            log(f"evaluating {name} ({sim})")
+            trk_dir = out / "trackers" / name
+            res = evaluate(tr.path, trk_dir, seqs, sim=sim, classes=cfg.classes, trackers=keys)
+            if by_seq:
+                per_unit = {k: {c: [d[s]["HOTA"] for s in seqs] for c, d in res.details[k].items()}
+                            for k in keys}
+            else:
+                unit_names, per_unit = evaluate_units(tr.path, trk_dir, seqs, bcfg.window_frames, sim,
+                                                      cfg.classes, keys)
+            units: dict[str, dict[str, UnitCounts]] = {
+                k: {c: unit_counts(v) for c, v in per_cls.items()} for k, per_cls in per_unit.items()
+            }
+            if weights is None:
+                weights = resample_weights(len(unit_names), bcfg.n_boot, rng)
+            ivs = paired_intervals(units, res.summary, weights, BASELINE, bcfg.level)
+            by_sim[sim][name] = _with_intervals(res.summary, ivs.intervals)
+            differences[sim][name] = ivs.differences
+            samples[name] = ivs.samples
+        if "car" in cfg.classes:
+            drops[sim] = _car_drops(samples, by_sim[sim], bcfg.level)
+    return by_sim, differences, drops, unit_names
 
 
-def claim_lines(bench: BenchResult) -> list[str]:
-    """What the car HOTA says about the paper's claim (Table III): from val to the hard set the Kalman
-    baseline falls while flow-based association holds."""
-    res = bench.results
-    if "car" not in res["val"].get("ab3dmot", {}):
-        return []
-    lines = ["## The paper's claim (car HOTA, val -> hard)", ""]
-    for key in res["val"]:
-        v, h = res["val"][key]["car"]["HOTA"], res["hard"][key]["car"]["HOTA"]
-        lines.append(f"- {key}: {v:.2f} -> {h:.2f} ({h - v:+.2f})")
-    p = PAPER_HARD_CAR_HOTA
-    lines += ["", f"Paper, KITTI hard set: AB3DMOT {p['ab3dmot']}, DetFlowTrack {p['detflowtrack']}.", ""]
-    return lines
+def _car_drops(samples: dict[str, Any], scores: dict[str, Any], level: float) -> dict[str, Any]:
+    """Car HOTA of each hard set minus val per tracker, with a paired interval (the same resamples)."""
+    out: dict[str, Any] = {}
+    for name in DATASETS[1:]:
+        out[name] = {}
+        for key in scores["val"]:
+            d = scores[name][key]["car"]["HOTA"] - scores["val"][key]["car"]["HOTA"]
+            s = samples[name][key]["car"]["HOTA"] - samples["val"][key]["car"]["HOTA"]
+            out[name][key] = {"HOTA": float(d), "HOTA_ci": list(percentile_interval(s, level))}
+    return out
 
 
 def tiny_config() -> BenchConfig:
-    """A seconds-long bench (tests and smoke runs): one 12-frame sequence, a coarse lidar."""
+    """A seconds-long bench (tests and smoke runs): one 12-frame sequence, a coarse lidar, 4-frame windows."""
     return replace(
         BenchConfig(),
         synth=SynthConfig(n_seqs=1, n_frames=12, first_seq=16, azimuth_step_deg=1.0, n_moving_cars=6,
                           n_parked_cars=4, n_pedestrians=4, n_cyclists=1),
+        bootstrap=BootstrapConfig(n_boot=200, window_frames=4),
     )
