@@ -1,20 +1,27 @@
 """`dft bench`: every bundled tracker on val and its two hard sets; `dft demo`: the embedded bench, briefly.
 
-Both write only into ``--out`` (default ``./bench_out`` and ``./demo_out``), never into ROOT or DETS."""
+Both write only into ``--out``, never into ROOT or DETS; without ``--out`` into ``dft/bench`` or
+``dft/demo`` under the user's cache folder (``$XDG_CACHE_HOME``, else ``~/.cache``), not the current one."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+import os
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
-from dft_bench.bench import BenchConfig, BenchResult, full_config, run_bench
-from dft_bench.bench_report import skipped_groups
+if TYPE_CHECKING:
+    from dft_bench.bench import BenchConfig, BenchResult
+
+
+def default_out(name: str) -> Path:
+    """``<cache>/dft/<name>``: where bench and demo write when ``--out`` is not given."""
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "dft" / name
 
 
 def _summary_table(result: BenchResult) -> Table:
@@ -35,6 +42,8 @@ def _summary_table(result: BenchResult) -> Table:
 
 
 def _print_skipped(result: BenchResult) -> None:
+    from dft_bench.bench_report import skipped_groups
+
     for why, keys in skipped_groups(result.skipped).items():
         console.print(f"n/a (not run): {', '.join(keys)}: {why}", highlight=False, soft_wrap=True)
 
@@ -48,6 +57,8 @@ def _run(
     seqs: str | None,
     dets: Path | None,
 ) -> BenchResult:
+    from dft_bench.bench import run_bench
+
     with input_errors():
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console,
                        transient=True, disable=not console.is_terminal)
@@ -61,13 +72,13 @@ def _run(
 
 _ROOT_HELP = "KITTI tracking root (default: the embedded synthetic val)."
 _SEED_HELP = "Random seed S (world, hard sets S and S+1, detections, bootstrap)."
-_OUT_HELP = "Output folder (results, plots); not inside ROOT or DETS."
+_OUT_HELP = "Output folder (results, plots); not inside ROOT or DETS. Default: <cache>/dft/bench."
 _DETS_HELP = "Detections of val (DETS/SSSS.txt, KITTI results or AB3DMOT csv); default simulated."
 
 
 def bench(
     root: Annotated[Path | None, typer.Argument(help=_ROOT_HELP)] = None,
-    out: Annotated[Path, typer.Option(help=_OUT_HELP)] = Path("bench_out"),
+    out: Annotated[Path | None, typer.Option(help=_OUT_HELP)] = None,
     full: Annotated[bool, typer.Option(help="A serious run: 5 x 150 frames, full lidar resolution.")] = False,
     dets: Annotated[Path | None, typer.Option(help=_DETS_HELP)] = None,
     split: Annotated[str, typer.Option(help="With ROOT: the named split evaluated.")] = "paper",
@@ -77,6 +88,11 @@ def bench(
 ) -> None:
     """Run every tracker x flow source on val and its two hard sets; write results.json (with 95%
     paired-bootstrap intervals), results.md, plots."""
+    from dataclasses import replace
+
+    from dft_bench.bench import BenchConfig, full_config
+
+    out = out or default_out("bench")
     config = replace(full_config() if full else BenchConfig(), with_model=model)
     result = _run(out, root, config, seed, split, seqs, dets)
     console.print(_summary_table(result))
@@ -86,11 +102,18 @@ def bench(
 
 
 def demo(
-    out: Annotated[Path, typer.Option(help="Output folder (results, plots).")] = Path("demo_out"),
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (results, plots). Default: <cache>/dft/demo.")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
     """The embedded benchmark in a few minutes: a synthetic val, its two hard sets, every tracker, HOTA."""
+    from dataclasses import replace
+
+    from dft_bench.bench import BenchConfig
+
+    out = out or default_out("demo")
     console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
                   "HOTA with 95% intervals")
     result = _run(out, None, replace(BenchConfig(), with_model=model), seed, "paper", None, None)

@@ -151,9 +151,15 @@ def test_label_only_root_runs_ab3dmot_only(kitti_tracking: Path, tmp_path: Path)
     assert json.loads((tmp_path / "s" / "bootstrap.json").read_text())["units"] == "sequences"
 
 
-def test_default_output_folders_are_explicit() -> None:
-    for command, folder in ((bench_cmd.bench, "bench_out"), (bench_cmd.demo, "demo_out")):
-        assert inspect.signature(command).parameters["out"].default == Path(folder)
+def test_default_output_folders_are_not_the_current_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    for command in (bench_cmd.bench, bench_cmd.demo):
+        assert inspect.signature(command).parameters["out"].default is None
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert bench_cmd.default_out("demo") == tmp_path / "cache" / "dft" / "demo"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert bench_cmd.default_out("bench") == Path.home() / ".cache" / "dft" / "bench"
     assert DATASETS == ("val", "hard", "hard_gaussian")
 
 
