@@ -102,8 +102,10 @@ def test_stats_against_a_reference(kitti_tracking: Path, tmp_path: Path) -> None
     """`--stats` on real labels: the notes' car yaw-change quantiles, and a root against itself has KS 0."""
     code, out = _info(str(kitti_tracking), "--stats", "--json", str(tmp_path / "s.json"))
     assert code == 0, out
-    assert "Label statistics" in out and "0.06 / 0.78 / 2.98" in out  # KITTI_NOTES.md, all 21 sequences
+    assert "Label statistics" in out
     stats = json.loads((tmp_path / "s.json").read_text())["stats"]
+    # KITTI_NOTES.md, all 21 sequences: car yaw change p50 / p90 / p99 0.06 / 0.78 / 2.98 deg
+    assert [round(q, 2) for q in stats["classes"]["Car"]["yaw_change_q"]] == [0.06, 0.78, 2.98]
     assert stats["classes"]["Car"]["pairs"] == 26719 and stats["objects_per_frame"]["max"] == 21
     code, out = _info(str(kitti_tracking), "--stats", "--seqs", "1,6", "--against", str(kitti_tracking),
                       "--against-seqs", "0001 0006", "--json", str(tmp_path / "a.json"))
