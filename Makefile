@@ -28,7 +28,7 @@ test: $(STAMP)
 	$(BIN)/pytest -n 2 -q
 
 bench-scripts: $(STAMP)
-	for f in geometry synth flow hardset augment eval trackers; do \
+	for f in geometry synth world flow hardset augment eval eval_memory simdets trackers startup; do \
 		echo "== benchmarks/bench_$$f.py"; $(BIN)/python benchmarks/bench_$$f.py || exit 1; done
 
 clean:
