@@ -53,6 +53,9 @@ def track(
             "0 for the flow trackers."
         ),
     ] = None,
+    subset: Annotated[
+        str, typer.Option(help="The root's subset: training, or testing (no labels; then dft export-kitti).")
+    ] = "training",
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Track every frame of the chosen sequences online and write KITTI result files.
@@ -65,7 +68,9 @@ def track(
 
     with input_errors():
         spec = _spec(tracker, flow, report, min_score)
-        tr = TrackingRoot(root)
+        if subset not in ("training", "testing"):
+            raise DftInputError("--subset", f"must be training or testing, got {subset!r}")
+        tr = TrackingRoot(root, subset=subset)
         if not dets.is_dir():
             raise DftInputError(dets, "detection folder missing")
         if sequences_given(split, seqs, seqmap):

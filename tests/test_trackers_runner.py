@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -156,3 +157,23 @@ def test_cli_track_refuses_flow_trackers_without_scans(shared_data: Path, tmp_pa
         assert r.exit_code == 2 and "no scans" in r.output and "sequence 0012" in r.output
         assert len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_cli_track_on_a_testing_root(world: tuple[TrackingRoot, Path], tmp_path: Path) -> None:
+    """A KITTI testing root has scans, calib and oxts but no labels: ab3dmot and icp flow run there."""
+    root, base = world
+    test_root = tmp_path / "kitti"
+    shutil.copytree(root.base, test_root / "testing", ignore=shutil.ignore_patterns("label_02", "sim_flow"))
+    runner = CliRunner()
+    for extra in ([], ["--tracker", "detflowtrack", "--flow", "icp"]):
+        r = runner.invoke(app, ["track", str(test_root), str(base / "dets"), str(tmp_path / "out"),
+                                "--subset", "testing", "--no-progress", *extra])
+        assert r.exit_code == 0, r.output
+    assert (tmp_path / "out" / "ab3dmot" / "data" / "0000.txt").stat().st_size > 0
+    assert (tmp_path / "out" / "detflowtrack+icp" / "data" / "0000.txt").stat().st_size > 0
+    r = runner.invoke(app, ["track", str(test_root), str(base / "dets"), str(tmp_path / "o2"),
+                            "--subset", "testing", "--tracker", "detflowtrack", "--flow", "oracle"])
+    assert r.exit_code == 2 and "needs the ground-truth labels" in r.output
+    r = runner.invoke(app, ["track", str(test_root), str(base / "dets"), str(tmp_path / "o3"),
+                            "--subset", "x"])
+    assert r.exit_code == 2 and "training or testing" in r.output
