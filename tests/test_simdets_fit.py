@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from conftest import KITTI_TRACKING
 from dft_cli.main import app
+from numpy.typing import NDArray
 from typer.testing import CliRunner
 
 from dft_bench.detections import (
@@ -32,13 +33,21 @@ from dft_bench.detections.fit import (
     lag_pairs,
     memory_of,
     mixture_cdf,
+    quality_bin,
     scale_of,
     tail_persistence,
 )
 from dft_bench.detections.model import QUANTILE_LEVELS, DetectorModel
 from dft_bench.detections.simulator import Latent, _apply_errors
 from dft_data.errors import DftInputError
-from dft_data.kitti import TrackingRoot, lidar_boxes_to_labels, read_calib, write_calib, write_tracking_labels
+from dft_data.kitti import (
+    TrackingRoot,
+    labels_to_lidar_boxes,
+    lidar_boxes_to_labels,
+    read_calib,
+    write_calib,
+    write_tracking_labels,
+)
 
 CALIB = read_calib(KITTI_TRACKING / "calib" / "0000.txt")
 runner = CliRunner()
@@ -248,7 +257,7 @@ def test_known_parameters_are_recovered(tmp_path: Path) -> None:
     assert fitted.detect.detectability_sigma <= 0.25
     np.testing.assert_allclose(fitted.detect.recover_age_factor, 1.0, atol=0.2)
     np.testing.assert_allclose(fitted.detect.miss_age_factor, 1.0, atol=0.15)
-    qb = 2 * r
+    qb = int(quality_bin(np.array([r]), np.array([o]), np.array([t]), np.array([True]))[0])  # 10 of 12 cars
     rad = np.asarray(fitted.errors.quantiles)[qb, 0]
     assert rad[QUANTILE_LEVELS.index(0.5)] == pytest.approx(
         0.0, abs=0.045
@@ -426,3 +435,76 @@ def test_cli_fit_simulate_and_bad_input(tmp_path: Path) -> None:
     assert not (tmp_path / "sim3").exists()
     r = runner.invoke(app, ["simdets", "--help"])
     assert r.exit_code == 0 and "fit" in r.output and "compare" in r.output
+
+
+def test_two_faces_and_quality_bins_known_answers() -> None:
+    """One face in view when the ray runs along a box axis (within 15 degrees), two faces on a diagonal view;
+    the quality bin is 6 * range bin + 2 * (clear 0, occluded 1, truncated 2) + two faces."""
+    from dft_bench.detections.fit import two_faces
+
+    boxes = np.zeros((5, 7))
+    boxes[:, 0] = 10.0
+    boxes[:, 6] = [0.0, np.pi / 4, np.pi / 2, np.radians(14.0), np.radians(16.0)]
+    assert two_faces(boxes).tolist() == [False, True, False, False, True]
+    side = np.array([[10.0, 10.0, 0, 4, 2, 1.5, 0.0]])  # ray at 45 degrees to a box heading along +x
+    assert two_faces(side).tolist() == [True]
+    got = quality_bin(np.array([0, 2, 2, 3]), np.array([0, 1, 1, 0]), np.array([0, 0, 1, 0]),
+                      np.array([False, True, False, True]))
+    assert got.tolist() == [0, 12 + 2 + 1, 12 + 4, 18 + 1]
+
+
+def test_detector_reach_bounds_the_chain_and_the_simulation(tmp_path: Path) -> None:
+    """A car 30 m ahead detected in every frame and one 80 m ahead never: the reach is the detected car's
+    forward distance, the far car counts as no hidden track, and simulated detections never come beyond the
+    reach."""
+    root = make_root(
+        tmp_path / "root",
+        [
+            {"id": 1, "type": "Car", "frames": range(10), "start": (30.0, 2.0)},
+            {"id": 2, "type": "Car", "frames": range(10), "start": (80.0, -3.0)},
+        ],
+    )
+    write_dets(root, tmp_path / "dets", "0000", keep={2: set()})
+    m = fit_model(root, tmp_path / "dets", ["0000"])
+    ch = m.classes["Car"].detect
+    assert ch.max_forward == pytest.approx(30.0, abs=0.01)
+    assert ch.p_hidden == tuple(0.0 for _ in ch.p_hidden)
+    for model in (m, bundled_model()):
+        sim = simulate_sequence(root, "0000", model, seed=3)
+        boxes = labels_to_lidar_boxes(sim, root.calib("0000"))
+        assert len(boxes) and boxes[:, 0].max() <= model.classes["Car"].detect.max_forward + 2.5
+
+
+def _recovery_by_miss_age(root: TrackingRoot, dets: Path) -> NDArray[np.float64]:
+    """Recovery rate after 1, 2, 3 and >= 4 missed frames of the labelled cars of sequence 0000."""
+    m = match_sequence(root, dets, "0000").classes["Car"]
+    got, n = np.zeros(4), np.zeros(4)
+    for _, g in m.gt.assign(hit=m.gt_det >= 0).sort_values("frame").groupby("track_id"):
+        age = 0
+        for hit in g["hit"]:
+            if age > 0:
+                n[min(age, 4) - 1] += 1
+                got[min(age, 4) - 1] += hit
+            age = 0 if hit else age + 1
+    return got / n
+
+
+def test_fitted_chain_reproduces_recoveries_of_heterogeneous_tracks(tmp_path: Path) -> None:
+    """Known model with easy and hard tracks (detectability sigma 1) and no run-age effects: the hard tracks
+    recover more slowly, so the recovery rate falls with the miss age. The model fitted to its output
+    (detectability and run-age factors) simulates the same recovery rates by miss age."""
+    az = np.linspace(-1.0, 1.0, 12)
+    tracks = [
+        {"id": i, "type": "Car", "frames": range(400), "start": (25 * np.cos(a), 25 * np.sin(a))}
+        for i, a in enumerate(az)
+    ]
+    root = make_root(tmp_path / "root", tracks)
+    car = _known_model(bundled_model()).classes["Car"]
+    known = DetectorModel({"Car": replace(car, detect=replace(car.detect, detectability_sigma=1.0))}, {})
+    write_simulated_detections(root, tmp_path / "sim", ["0000"], known, seed=7, ab3dmot=False)
+    fitted = fit_model(root, tmp_path / "sim", ["0000"])
+    write_simulated_detections(root, tmp_path / "again", ["0000"], fitted, seed=8, ab3dmot=False)
+    first = _recovery_by_miss_age(root, tmp_path / "sim")
+    again = _recovery_by_miss_age(root, tmp_path / "again")
+    assert first[0] > first[3] + 0.05
+    np.testing.assert_allclose(again, first, atol=0.06)

@@ -10,6 +10,9 @@ quantile, smoothed:
   bin of a track's nearest frame) is the never-detected tracks beyond what that chain predicts,
   (N_never - E_never) / (N - E_never), clipped to [0, 1]; ``detectability_sigma`` maximises the tracks'
   marginal likelihood (Gauss-Hermite over u) on a grid, the tables fixed as population averages;
+  ``max_forward``, the detector's reach, is the largest forward coordinate of a true positive's labelled box
+  over all classes (the farthest labelled box's when there is none); the chain is counted on the rows
+  within it;
 - quantile tables of a bin with fewer than :data:`MIN_SAMPLES` samples use its range bin's pooled
   quantiles (those, when too few as well, the class's); the copula's ``correlation`` is that of the
   normal scores; ``scale_sigma`` and ``scale_memory`` (a grid) make the copula's mean pairwise correlation
@@ -69,8 +72,11 @@ PSEUDO = 3.0
 MISS_AGES = 6
 #: Hit ages (frames detected so far: 1, 2, >= 3) with their own miss factor.
 HIT_AGES = 3
-#: Quality levels of the error and score tables: clear, occluded, truncated.
-QUALITY_LEVELS = 3
+#: Quality levels of the error and score tables: clear, occluded, truncated, each seen with one face or two.
+QUALITY_LEVELS = 6
+#: Two faces of a box are in view when the sensor's ray is more than 15 degrees off both box axes:
+#: |sin(2 (yaw - azimuth))| above this.
+TWO_FACES_SIN = 0.5
 MIN_SAMPLES = 30
 LINK_GATES = {"Car": 3.0, "Pedestrian": 1.5, "Cyclist": 2.0}
 
@@ -80,7 +86,7 @@ class FitConfig:
     """Bins of the fit: range lower edges (m), points-in-box lower edges, anchor radius (m), longest
     false-positive lifetime kept (longer ones count as this)."""
 
-    range_edges: tuple[float, ...] = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
+    range_edges: tuple[float, ...] = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
     points_edges: tuple[float, ...] = (0.0, 5.0, 20.0, 100.0)
     anchor_radius: float = 8.0
     max_lifetime: int = 20
@@ -251,8 +257,9 @@ def detectability_sigma_of(track: NDArray[np.int64], p: NDArray[np.float64], hit
     return best
 
 
-def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float]) -> DetectChain:
-    """The detect chain of one class from its labelled rows (module docstring)."""
+def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float], max_forward: float) -> DetectChain:
+    """The detect chain of one class from its labelled rows within the detector's reach (module
+    docstring)."""
     shape = (n_range, 4, 2)
     seen = np.isin(rows.track, np.unique(rows.track[rows.detected]))
     sub = _Rows(
@@ -301,6 +308,7 @@ def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float]) -> Detec
         _hidden(rows, p_first, p_rec, n_range),
         tuple(points_edges) if factor else (),
         tuple(factor),
+        max_forward,
     )
 
 
@@ -459,13 +467,23 @@ def _binned_quantiles(
     return [_quantiles(x[bins == b], parent[b // group]) for b in range(n_bins)]
 
 
+def two_faces(boxes: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Whether the sensor sees two faces of each lidar box (N, 7) (an L-shaped outline) rather than one: its
+    ray is more than 15 degrees off both box axes."""
+    rel = boxes[:, 6] - np.arctan2(boxes[:, 1], boxes[:, 0])
+    return np.abs(np.sin(2.0 * rel)) > TWO_FACES_SIN
+
+
 def quality_bin(
-    range_bin: NDArray[np.int64], occluded: NDArray[np.int64], truncated: NDArray[np.int64]
+    range_bin: NDArray[np.int64],
+    occluded: NDArray[np.int64],
+    truncated: NDArray[np.int64],
+    faces: NDArray[np.bool_],
 ) -> NDArray[np.int64]:
-    """Bin of the error and score tables: ``QUALITY_LEVELS * range bin + quality``, quality 0 clear,
-    1 occluded (not truncated), 2 truncated."""
+    """Bin of the error and score tables: ``QUALITY_LEVELS * range bin + 2 * quality + two faces``, quality
+    0 clear, 1 occluded (not truncated), 2 truncated; faces (:func:`two_faces`) 0 one face, 1 two."""
     q = np.where(truncated > 0, 2, np.where(occluded > 0, 1, 0))
-    return QUALITY_LEVELS * range_bin + q
+    return QUALITY_LEVELS * range_bin + 2 * q + np.asarray(faces, dtype=np.int64)
 
 
 def _marginal_scores(x: NDArray, bins: NDArray[np.int64], table: list[list[float]]) -> NDArray[np.float64]:
@@ -481,7 +499,7 @@ def _fit_errors(
 ) -> ErrorModel:
     e, flip = box_errors(gt, det)
     rbin = cell[:, 0]
-    qbin = quality_bin(rbin, cell[:, 1], cell[:, 2])
+    qbin = quality_bin(rbin, cell[:, 1], cell[:, 2], two_faces(gt))
     pairs = lagged[0]
     quant, memory = [], []
     tables = [
@@ -655,10 +673,27 @@ def _points_in_rows(root: TrackingRoot, seq: str, m: ClassMatch) -> NDArray[np.f
     return n
 
 
+def detector_reach(sms: list[SequenceMatch]) -> float:
+    """The largest forward lidar coordinate (m) of a true positive's labelled box over all classes and
+    sequences; the farthest labelled box's when there is no true positive (0 without labels)."""
+    hit = [m.boxes[m.gt_det >= 0, 0] for sm in sms for m in sm.classes.values()]
+    every = [m.boxes[:, 0] for sm in sms for m in sm.classes.values()]
+    for xs in (hit, every):
+        x = np.concatenate(xs) if xs else np.zeros(0)
+        if len(x):
+            return round(float(x.max()), 3)
+    return 0.0
+
+
 def fit_class(
-    root: TrackingRoot, sms: list[SequenceMatch], cls: str, cfg: FitConfig, rng: np.random.Generator
+    root: TrackingRoot,
+    sms: list[SequenceMatch],
+    cls: str,
+    cfg: FitConfig,
+    rng: np.random.Generator,
+    max_forward: float,
 ) -> ClassModel:
-    """One class's model from its matched sequences."""
+    """One class's model from its matched sequences (the chain on the rows within ``max_forward``)."""
     n_range = len(cfg.range_edges)
     ms = [sm.classes[cls] for sm in sms]
     track, frame, cell, det, pts = [], [], [], [], []
@@ -666,11 +701,13 @@ def fit_class(
     for k, (sm, m) in enumerate(zip(sms, ms, strict=True)):
         tid = m.gt["track_id"].to_numpy(np.int64) + 100000 * k
         c = _cells(m, m.boxes, m.gt, cfg.range_edges)
-        track.append(tid)
-        frame.append(m.gt["frame"].to_numpy(np.int64))
-        cell.append(c)
-        det.append(m.gt_det >= 0)
-        pts.append(_points_in_rows(root, sm.seq, m))
+        reach = m.boxes[:, 0] <= max_forward
+        track.append(tid[reach])
+        frame.append(m.gt["frame"].to_numpy(np.int64)[reach])
+        cell.append(c[reach])
+        det.append((m.gt_det >= 0)[reach])
+        n_pts = _points_in_rows(root, sm.seq, m)
+        pts.append(None if n_pts is None else n_pts[reach])
         hit = np.nonzero(m.gt_det >= 0)[0]
         gtb.append(m.boxes[hit])
         dtb.append(m.det_boxes[m.gt_det[hit]])
@@ -690,16 +727,15 @@ def fit_class(
     dt, df = np.concatenate(dtrack), np.concatenate(dframe)
     lagged = [lag_pairs(dt, df, k) for k in LAGS]
     rb = np.concatenate(rbin).reshape(-1, 3)
+    gt_hit = np.concatenate(gtb).reshape(-1, 7)
     return ClassModel(
         cfg.range_edges,
-        fit_chain(rows, n_range, cfg.points_edges),
+        fit_chain(rows, n_range, cfg.points_edges, max_forward),
         _neighbour_chain(ms, cls),
-        _fit_errors(
-            np.concatenate(gtb).reshape(-1, 7), np.concatenate(dtb).reshape(-1, 7), rb, lagged, n_range, rng
-        ),
+        _fit_errors(gt_hit, np.concatenate(dtb).reshape(-1, 7), rb, lagged, n_range, rng),
         _fit_scores(
             np.concatenate(dscore),
-            quality_bin(rb[:, 0], rb[:, 1], rb[:, 2]),
+            quality_bin(rb[:, 0], rb[:, 1], rb[:, 2], two_faces(gt_hit)),
             QUALITY_LEVELS * n_range,
             lagged,
             QUALITY_LEVELS,
@@ -741,8 +777,9 @@ def fit_model(
         sms.append(match_sequence(root, dets_dir, seq))
         if advance is not None:
             advance(1)
+    reach = detector_reach(sms)
     classes = {
-        cls: fit_class(root, sms, cls, cfg, np.random.default_rng([seed, k]))
+        cls: fit_class(root, sms, cls, cfg, np.random.default_rng([seed, k]), reach)
         for k, cls in enumerate(DETECTED_CLASSES)
     }
     provenance: dict[str, Any] = {

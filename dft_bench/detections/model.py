@@ -11,19 +11,20 @@ Per class (Car, Pedestrian, Cyclist):
   in detectability: a track's latent normal u shifts the logits of all its probabilities by
   ``detectability_sigma * u``, the tables being population averages (a cell's conditional logit a solves
   E_u[sigmoid(a + sigma u)] = p). A track is hidden (never detected) with ``p_hidden`` [range bin of its
-  nearest frame].
+  nearest frame]. ``max_forward`` is the detector's reach (m, forward lidar coordinate of a labelled box's
+  centre): rows beyond it are never detected and the chain restarts after them.
 - ``neighbour``: the same chain (scalars) for the neighbour types (Van for Car, Person for Pedestrian),
   whose detections carry the class's name.
-- ``errors``: localisation errors against the labelled boxes: BEV error along
-  the sensor's ray of the box's near face, the centre's error across the ray, dz, log size ratios l, w, h,
-  and yaw without 180-degree flips (:data:`ERROR_COMPONENTS`), as quantiles per quality bin
-  (``3 * range bin + k``, k: 0 clear, 1 occluded, 2 truncated). They are joined by a Gaussian scale-mixture
-  copula: latent normals with the ``correlation`` of the normal scores, all multiplied by a common
-  ``exp(scale_sigma q)`` (q a latent normal with ``scale_memory``: a hard frame is off in every component),
-  mapped to uniforms by the mixture's own CDF. Each latent has a ``memory`` ``(w, rho_slow, rho_fast)``: the
-  sum of a slow and a fast AR(1) process with variances w and 1 - w, so its lag-k correlation is
-  ``w rho_slow^k + (1 - w) rho_fast^k``. Heading flips are a Markov chain (``flip_start`` [range],
-  ``flip_stay``).
+- ``errors``: localisation errors against the labelled boxes: BEV error along the sensor's ray of the box's
+  near face, the centre's error across the ray, dz, log size ratios l, w, h, and yaw without 180-degree flips
+  (:data:`ERROR_COMPONENTS`), as quantiles per quality bin (``6 * range bin + 2 k + f``, k: 0 clear, 1
+  occluded, 2 truncated; f: 1 when the sensor sees two faces of the box, its ray more than 15 degrees off both
+  box axes, else 0). They are joined by a Gaussian scale-mixture copula: latent normals with the
+  ``correlation`` of the normal scores, all multiplied by a common ``exp(scale_sigma q)`` (q a latent normal
+  with ``scale_memory``: a hard frame is off in every component), mapped to uniforms by the mixture's own CDF.
+  Each latent has a ``memory`` ``(w, rho_slow, rho_fast)``: the sum of a slow and a fast AR(1) process with
+  variances w and 1 - w, so its lag-k correlation is ``w rho_slow^k + (1 - w) rho_fast^k``. Heading flips are
+  a Markov chain (``flip_start`` [range], ``flip_stay``).
 - ``score``: true-detection scores as quantiles per quality bin on the detector's own scale, with a memory.
 - ``fp``: false positives as short tracks: births per labelled object-frame by the object's type within
   ``anchor_radius`` of it (``birth_per_object``, ``birth_default`` for other types), free births per frame
@@ -84,6 +85,7 @@ class DetectChain:
     p_hidden: Table
     points_edges: Table
     points_factor: Table
+    max_forward: float
 
 
 @dataclass(frozen=True)

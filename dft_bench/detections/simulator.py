@@ -1,12 +1,12 @@
 """Simulated detections drawn from a fitted :class:`~dft_bench.detections.model.DetectorModel`.
 
-Each labelled track of a detected class runs the model's detected / missed chain over its frames (with its
-own detectability; hidden tracks are never detected); a detected frame gets localisation errors around its
-labelled box (the scale-mixture copula through the quality bin's quantiles, each latent with its
-slow + fast memory), a heading flip (Markov) and a score on the detector's scale (copula, memory). Neighbour
-types (Van for Car, ...) run the neighbour chain and come out under the class's name. False positives are
-short tracks born beside labelled objects (following them) or free (on scan structure when the frame has a
-scan, else at a fitted range / azimuth), with fitted lifetime, size, jitter and score.
+Each labelled track of a detected class runs the model's detected / missed chain over its frames within the
+detector's reach (with its own detectability; hidden tracks are never detected); a detected frame gets
+localisation errors around its labelled box (the scale-mixture copula through the quality bin's quantiles,
+each latent with its slow + fast memory), a heading flip (Markov) and a score on the detector's scale (copula,
+memory). Neighbour types (Van for Car, ...) run the neighbour chain and come out under the class's name. False
+positives are short tracks born beside labelled objects (following them) or free (on scan structure when the
+frame has a scan, else at a fitted range / azimuth), with fitted lifetime, size, jitter and score.
 
 Randomness: a generator per track, ``default_rng([seed, int(seq), 0 | 1, track_id])`` (class tracks |
 neighbour tracks), and per frame and class for false-positive births
@@ -24,7 +24,14 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy.special import expit, ndtr, ndtri
 
-from dft_bench.detections.fit import bin_index, conditional_logit, mixture_cdf, quality_bin, ray_extent
+from dft_bench.detections.fit import (
+    bin_index,
+    conditional_logit,
+    mixture_cdf,
+    quality_bin,
+    ray_extent,
+    two_faces,
+)
 from dft_bench.detections.model import (
     LIFETIME_BINS,
     QUANTILE_LEVELS,
@@ -126,7 +133,7 @@ def _simulate_track(
     memory = np.vstack([cm.errors.memory, [cm.score.memory], [cm.errors.scale_memory]])
     sigma = cm.errors.scale_sigma
     rbin = cells[:, 0]
-    qbin = quality_bin(cells[:, 0], cells[:, 1], cells[:, 2])
+    qbin = quality_bin(cells[:, 0], cells[:, 1], cells[:, 2], two_faces(boxes))
     chol = np.linalg.cholesky(np.asarray(cm.errors.correlation))
     lat = Latent(memory, eps[0])
     det = flip = False
@@ -189,6 +196,9 @@ def _class_tracks(
         tracks = labels["track_id"].to_numpy(np.int64)[sel]
         for tid in np.unique(tracks):
             rows = sel[tracks == tid]
+            rows = rows[boxes[rows, 0] <= ch.max_forward]
+            if len(rows) == 0:
+                continue
             rows = rows[np.argsort(labels["frame"].to_numpy(np.int64)[rows], kind="stable")]
             fr = labels["frame"].to_numpy(np.int64)[rows]
             cells = _cells(cm, boxes[rows], labels.iloc[rows])
