@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dft_data.atomic import atomic_path
+from dft_data.plotting import save_figure
 
 if TYPE_CHECKING:
     from dft_bench.bench import BenchConfig, BenchResult
@@ -36,7 +36,8 @@ def _span(units: list[str]) -> str:
 
 
 def write_plots(bench: BenchResult, cfg: BenchConfig) -> list[Path]:
-    """Per-class HOTA bars with their 95% intervals, one PNG per dataset and similarity."""
+    """Per-class HOTA bars with their 95% intervals, one PDF + PNG per dataset and similarity
+    (``plots/hota_<dataset>_<sim>.{pdf,png}``); returns the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -60,13 +61,11 @@ def write_plots(bench: BenchResult, cfg: BenchConfig) -> list[Path]:
             ax.set_ylabel("HOTA (%), 95% interval")
             ax.set_ylim(0, 100)
             ax.set_title(f"HOTA per class, {ds} ({sim} similarity)")
-            ax.legend(fontsize=7, loc="upper right")
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=min(len(keys), 3),
+                      frameon=False)
             fig.tight_layout()
-            path = bench.out / "plots" / f"hota_{ds}_{sim}.png"
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+            paths += save_figure(fig, bench.out / "plots" / f"hota_{ds}_{sim}")
             plt.close(fig)
-            paths.append(path)
     return paths
 
 
