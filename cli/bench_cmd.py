@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
+from dft_cli.options import SeqmapOption, SeqsOption, split_option
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
@@ -53,9 +54,10 @@ def _run(
     root: Path | None,
     config: BenchConfig,
     seed: int,
-    split: str,
+    split: str | None,
     seqs: str | None,
     dets: Path | None,
+    seqmap: Path | None = None,
 ) -> BenchResult:
     from dft_bench.bench import run_bench
 
@@ -64,12 +66,13 @@ def _run(
                        transient=True, disable=not console.is_terminal)
         with bar:
             result = run_bench(
-                out, root, config, seed, split, seqs, dets,
-                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False), progress=bar,
+                out, root, config, seed, split, seqs, dets, seqmap=seqmap, progress=bar,
+                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False),
             )
     return result
 
 
+SplitOption = split_option("every labelled sequence of ROOT (the paper's split is --split paper)")
 _ROOT_HELP = "KITTI tracking root (default: the embedded synthetic val)."
 _SEED_HELP = "Random seed S (world, hard sets S and S+1, detections, bootstrap)."
 _OUT_HELP = "Output folder (results, plots); not inside ROOT or DETS. Default: <cache>/dft/bench."
@@ -81,8 +84,9 @@ def bench(
     out: Annotated[Path | None, typer.Option(help=_OUT_HELP)] = None,
     full: Annotated[bool, typer.Option(help="A serious run: 5 x 150 frames, full lidar resolution.")] = False,
     dets: Annotated[Path | None, typer.Option(help=_DETS_HELP)] = None,
-    split: Annotated[str, typer.Option(help="With ROOT: the named split evaluated.")] = "paper",
-    seqs: Annotated[str | None, typer.Option(help="With ROOT: sequences, e.g. '16,17'.")] = None,
+    split: SplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     seed: Annotated[int, typer.Option(help=_SEED_HELP)] = 0,
     model: Annotated[bool, typer.Option(help="Include detflowtrack+model (needs torch + weights).")] = True,
 ) -> None:
@@ -94,7 +98,7 @@ def bench(
 
     out = out or default_out("bench")
     config = replace(full_config() if full else BenchConfig(), with_model=model)
-    result = _run(out, root, config, seed, split, seqs, dets)
+    result = _run(out, root, config, seed, split, seqs, dets, seqmap)
     console.print(_summary_table(result))
     _print_skipped(result)
     where = f"results: {out / 'results.json'}, {out / 'results.md'}, plots: {out / 'plots'}"
@@ -116,7 +120,7 @@ def demo(
     out = out or default_out("demo")
     console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
                   "HOTA with 95% intervals")
-    result = _run(out, None, replace(BenchConfig(), with_model=model), seed, "paper", None, None)
+    result = _run(out, None, replace(BenchConfig(), with_model=model), seed, None, None, None)
     console.print(_summary_table(result))
     res = result.results
     drops = next(iter(result.drops.values()), {})

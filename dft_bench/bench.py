@@ -274,14 +274,17 @@ def run_bench(
     root: str | Path | None = None,
     config: BenchConfig | None = None,
     seed: int = 0,
-    split: str = "paper",
+    split: str | None = None,
     seqs: str | None = None,
     dets: str | Path | None = None,
     log: Callable[[str], None] = lambda _: None,
     progress: Any | None = None,
+    seqmap: str | Path | None = None,
 ) -> BenchResult:
-    """Run the whole table and write OUT (see the module docstring). ``log`` gets one line per stage;
-    ``progress`` is an optional rich Progress for the tracking runs."""
+    """Run the whole table and write OUT (see the module docstring). With ROOT, val is ``seqs``, else the
+    ``seqmap``, else the ``split`` (any of :func:`resolve_sequences`'s names), else every labelled
+    sequence. ``log`` gets one line per stage; ``progress`` is an optional rich Progress for the tracking
+    runs."""
     cfg = config or BenchConfig()
     out = Path(out)
     _check_out(out, [Path(p) for p in (root, dets) if p is not None])
@@ -292,7 +295,8 @@ def run_bench(
     else:
         val_root = Path(root)
         tr = TrackingRoot(val_root)
-        val_seqs = resolve_sequences(split, seqs, available=[s for s in tr.sequences() if tr.has_labels(s)])
+        labelled = [s for s in tr.sequences() if tr.has_labels(s)]
+        val_seqs = resolve_sequences(split, seqs, available=labelled, seqmap=seqmap, root=tr)
     roots = {"val": TrackingRoot(val_root)}
     for name, hcfg in cfg.hard_configs().items():
         log(f"hard set {name} ({hcfg.dist}) of {', '.join(val_seqs)}")
