@@ -14,6 +14,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain click help: rendering it through rich costs a tenth of a second at every --help.
+    rich_markup_mode=None,
 )
 
 
