@@ -3,7 +3,6 @@ refused with one :class:`DftInputError` naming it, never unpickled."""
 
 from __future__ import annotations
 
-import pickle
 import warnings
 from pathlib import Path
 from typing import Any
@@ -26,12 +25,14 @@ def read_state(path: str | Path, map_location: str | torch.device = "cpu", what:
             return torch.load(path, map_location=map_location, weights_only=True)
     except OSError as e:
         why = e.strerror or one_line(e)
-    except pickle.UnpicklingError as e:
-        untrusted = str(e).startswith("Weights only load failed")
-        why = ("refused, it holds pickled Python objects, not only tensors (an untrusted file is never "
-               "unpickled)" if untrusted else "not a PyTorch file")
-    except Exception as e:  # a damaged file: RuntimeError, KeyError, EOFError... with torch's long text
-        why = f"not a readable PyTorch file ({one_line(e)})"
+    except Exception as e:  # torch's weights-only refusal, or a damaged file (RuntimeError, EOFError, ...)
+        if str(e).startswith("Weights only load failed"):
+            why = ("refused, it holds pickled Python objects, not only tensors (an untrusted file is never "
+                   "unpickled)")
+        elif type(e).__name__ == "UnpicklingError":
+            why = "not a PyTorch file"
+        else:
+            why = f"not a readable PyTorch file ({one_line(e)})"
     raise DftInputError(path, f"cannot read {what}: {why}")
 
 
