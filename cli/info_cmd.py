@@ -6,12 +6,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, err_console, input_errors
+from dft_cli.common import console, err_console, input_errors, progress_bar
+from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, split_option
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from dft_data.atomic import write_json
+
+StatsSplitOption = split_option("every labelled sequence of ROOT (with --stats)")
 
 if TYPE_CHECKING:
     from dft_data.kitti.root import TrackingRoot
@@ -89,10 +91,11 @@ def _object_tables(report: ObjectReport) -> list[Table]:
     return [summary, classes] if report.label_rows else [summary]
 
 
-def _labelled(root: TrackingRoot, split: str | None, seqs: str | None) -> list[str]:
-    from dft_data.kitti.splits import resolve_sequences
-
-    return resolve_sequences(split, seqs, available=[s for s in root.sequences() if root.has_labels(s)])
+def _labelled(
+    root: TrackingRoot, split: str | None, seqs: str | None, seqmap: Path | None = None
+) -> list[str]:
+    labelled = [s for s in root.sequences() if root.has_labels(s)]
+    return choose_sequences(root, split, seqs, seqmap, available=labelled)
 
 
 def _stats_tables(
@@ -130,11 +133,6 @@ def _is_object_root(root: Path, subset: str) -> bool:
     return any((base / "label_2").is_dir() and not (base / "label_02").is_dir() for base in bases)
 
 
-def _progress(enabled: bool) -> Progress:
-    columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn())
-    return Progress(*columns, console=console, transient=True, disable=not (enabled and console.is_terminal))
-
-
 def info(
     root: Annotated[Path, typer.Argument(help="KITTI tracking or object root (ROOT/<subset>/... or flat).")],
     subset: Annotated[str, typer.Option(help="training or testing (nested layout only).")] = "training",
@@ -149,10 +147,9 @@ def info(
     against: Annotated[Path | None, typer.Option(
         help="With --stats: a reference tracking root (e.g. real KITTI) shown beside, with KS distances."
     )] = None,
-    split: Annotated[str | None, typer.Option(
-        help="With --stats: named split of ROOT (paper, ab3dmot, all, *-train); default: all labelled."
-    )] = None,
-    seqs: Annotated[str | None, typer.Option(help="With --stats: sequences of ROOT (over --split).")] = None,
+    split: StatsSplitOption = None,
+    seqs: SeqsOption = None,
+    seqmap: SeqmapOption = None,
     against_split: Annotated[str | None, typer.Option(
         help="Named split of the --against root; default all labelled."
     )] = None,
@@ -172,7 +169,7 @@ def info(
         report: RootReport | ObjectReport
         if _is_object_root(root, subset):
             objects = ObjectRoot(root, subset=subset)
-            with _progress(progress) as bar:
+            with progress_bar(progress) as bar:
                 task = bar.add_task("checking frames", total=len(objects.frames()))
                 report = validate_object_root(objects, on_frame=lambda _f: bar.advance(task),
                                               box_check_frames=box_check_frames)
@@ -180,7 +177,7 @@ def info(
             kind = "object"
         else:
             tracking = TrackingRoot(root, subset=subset)
-            with _progress(progress) as bar:
+            with progress_bar(progress) as bar:
                 task = bar.add_task("checking sequences", total=len(tracking.sequences()))
                 report = validate_tracking_root(tracking, on_sequence=lambda _seq: bar.advance(task),
                                                 box_check_frames=box_check_frames)
@@ -190,7 +187,7 @@ def info(
             if stats:
                 ref = TrackingRoot(against) if against is not None else None
                 ref_seqs = _labelled(ref, against_split, against_seqs) if ref is not None else []
-                chosen = _labelled(tracking, split, seqs)
+                chosen = _labelled(tracking, split, seqs, seqmap)
                 more, extra["stats"] = _stats_tables(tracking, chosen, against, ref_seqs)
                 tables += more
             kind = "tracking"

@@ -119,3 +119,17 @@ def test_stats_against_a_reference(kitti_tracking: Path, tmp_path: Path) -> None
 def test_stats_unknown_sequence_is_one_line(kitti_tracking: Path) -> None:
     code, out = _info(str(kitti_tracking), "--stats", "--seqs", "42")
     assert code == 2 and "sequences not in the root: 0042" in out
+
+
+def test_stats_sequences_from_a_seqmap_of_the_root(kitti_tracking: Path, tmp_path: Path) -> None:
+    """`--split val` is the root's evaluate_tracking.seqmap.val (AB3DMOT's 11 val sequences), as elsewhere."""
+    code, out = _info(str(kitti_tracking), "--stats", "--split", "val", "--json", str(tmp_path / "v.json"))
+    assert code == 0, out
+    chosen = json.loads((tmp_path / "v.json").read_text())["stats"]["sequences"]
+    assert chosen == ["0001", "0006", "0008", "0010", "0012", "0013", "0014", "0015", "0016", "0018", "0019"]
+    seqmap = kitti_tracking / "evaluate_tracking.seqmap.paper_val"
+    out_json = tmp_path / "p.json"
+    code, out = _info(str(kitti_tracking), "--stats", "--seqmap", str(seqmap), "--json", str(out_json))
+    assert code == 0, out
+    assert json.loads((tmp_path / "p.json").read_text())["stats"]["sequences"] == [
+        "0016", "0017", "0018", "0019", "0020"]
