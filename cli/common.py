@@ -9,11 +9,21 @@ from typing import NoReturn
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from dft_data.errors import DftInputError
 
 console = Console()
 err_console = Console(stderr=True)
+
+
+def progress_bar(enabled: bool = True) -> Progress:
+    """The commands' transient progress bar (description, bar, done / total, time left), shown only when
+    ``enabled`` and stdout is a terminal."""
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+        console=console, transient=True, disable=not (enabled and console.is_terminal),
+    )
 
 
 def _os_error_text(e: OSError) -> str:

@@ -6,8 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from dft_cli.common import console, input_errors
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from dft_cli.common import console, input_errors, progress_bar
 
 from dft_data.errors import DftInputError
 
@@ -52,11 +51,7 @@ def track_show_command(
                              video=video)
         except ValueError as e:
             raise DftInputError("options", str(e)) from None
-        bar = Progress(
-            TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console, transient=True, disable=not (progress and console.is_terminal),
-        )
-        with bar:
+        with progress_bar(progress) as bar:
             task = bar.add_task("drawing frames", total=None)
             results = track_show(root, trackers_dir, seq, out, tracker=tracker, frames=frames, config=cfg,
                                  subset=subset, on_frame=lambda: bar.advance(task))

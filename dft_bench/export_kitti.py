@@ -37,7 +37,7 @@ from PIL import Image
 from dft_bench.constants import SUBSETS
 from dft_bench.eval.data import sequence_lengths
 from dft_bench.eval.layouts import check_output_folder, resolve_tracker_files, select_tracker
-from dft_data.atomic import atomic_path, write_text
+from dft_data.atomic import write_bytes, write_text
 from dft_data.errors import DftInputError
 from dft_data.geometry import KITTI_IMAGE_SIZE, camera_to_lidar_boxes, project_boxes
 from dft_data.kitti.calib import Calib
@@ -190,8 +190,7 @@ def _write_zip(folder: Path, names: list[str], path: Path) -> None:
             info.external_attr = 0o644 << 16
             info.compress_type = zipfile.ZIP_DEFLATED
             z.writestr(info, (folder / name).read_bytes())
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(buf.getvalue())
+    write_bytes(path, buf.getvalue())
 
 
 def export_kitti(
