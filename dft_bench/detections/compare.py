@@ -238,9 +238,8 @@ def report_markdown(report: dict[str, Any]) -> str:
     rb = [f"{e:g}-" for e in report["range_edges_m"]]
     for cls, d in report["detection"].items():
         lines += ["", f"## {cls}", "", "| statistic | real | sim |", "|---|---|---|"]
-        for key in ("counts",):
-            for k in d["real"][key]:
-                lines.append(f"| {k} | {d['real'][key][k]} | {d['sim'][key][k]} |")
+        for k in d["real"]["counts"]:
+            lines.append(f"| {k} | {d['real']['counts'][k]} | {d['sim']['counts'][k]} |")
         for key in ("recall", "never_detected_tracks", "flip_rate"):
             lines.append(f"| {key} | {_fmt(d['real'][key])} | {_fmt(d['sim'][key])} |")
         for key, names in (

@@ -60,6 +60,7 @@ from dft_bench.detections.model import (
     FalsePositiveModel,
     NeighbourChain,
     ScoreModel,
+    lifetime_bin,
     model_from_dict,
     model_to_dict,
 )
@@ -162,7 +163,8 @@ class _Rows:
     detected: NDArray[np.bool_]
 
 
-def _cells(m: ClassMatch, boxes: NDArray[np.float64], gt: pd.DataFrame, edges: Sequence[float]) -> NDArray:
+def cells_of(boxes: NDArray[np.float64], gt: pd.DataFrame, edges: Sequence[float]) -> NDArray[np.int64]:
+    """Cells (N, 3) of labelled rows: BEV range bin (lower edges ``edges``), occlusion 0..3, truncated."""
     r = np.hypot(boxes[:, 0], boxes[:, 1])
     occ = np.clip(gt["occluded"].to_numpy(np.int64), 0, 3)
     trunc = (gt["truncated"].to_numpy(np.float64) > 0).astype(np.int64)
@@ -647,7 +649,7 @@ def _fit_fp(sms: list[SequenceMatch], cls: str, cfg: FitConfig) -> FalsePositive
 def _fit_fp_scores(tracks: list[tuple[int, NDArray[np.float64]]]) -> ScoreModel:
     scores, bins, track, pos = [], [], [], []
     for k, (life, s) in enumerate(tracks):
-        b = next(i for i, (lo, hi) in enumerate(LIFETIME_BINS) if lo <= life <= hi)
+        b = lifetime_bin(life)
         scores.append(s)
         bins.append(np.full(len(s), b))
         track.append(np.full(len(s), k))
@@ -658,17 +660,19 @@ def _fit_fp_scores(tracks: list[tuple[int, NDArray[np.float64]]]) -> ScoreModel:
     return _fit_scores(s, b, len(LIFETIME_BINS), [lag_pairs(t, p, k) for k in LAGS])
 
 
-def _points_in_rows(root: TrackingRoot, seq: str, m: ClassMatch) -> NDArray[np.float64] | None:
-    """Scan points in each labelled box (M,) of the class, or None when the sequence has no scans."""
+def points_in_rows(
+    root: TrackingRoot, seq: str, frames: NDArray[np.int64], boxes: NDArray[np.float64]
+) -> NDArray[np.float64] | None:
+    """Scan points in each labelled box (M,) of rows at ``frames`` (M,) with lidar ``boxes`` (M, 7), 0 in
+    frames without a scan; None when the sequence has no scans."""
     if not root.has_scans(seq):
         return None
-    n = np.zeros(len(m.gt))
-    frames = m.gt["frame"].to_numpy(np.int64)
+    n = np.zeros(len(frames))
     have = set(root.scan_frames(seq))
     for f in np.unique(frames):
-        rows = np.nonzero(frames == f)[0]
         if int(f) in have:
-            inside = points_in_boxes(root.read_scan(seq, int(f)), m.boxes[rows])
+            rows = np.nonzero(frames == f)[0]
+            inside = points_in_boxes(root.read_scan(seq, int(f)), boxes[rows])
             n[rows] = np.bincount(inside + 1, minlength=len(rows) + 1)[1:]
     return n
 
@@ -700,13 +704,13 @@ def fit_class(
     gtb, dtb, rbin, dscore, dtrack, dframe = [], [], [], [], [], []
     for k, (sm, m) in enumerate(zip(sms, ms, strict=True)):
         tid = m.gt["track_id"].to_numpy(np.int64) + 100000 * k
-        c = _cells(m, m.boxes, m.gt, cfg.range_edges)
+        c = cells_of(m.boxes, m.gt, cfg.range_edges)
         reach = m.boxes[:, 0] <= max_forward
         track.append(tid[reach])
         frame.append(m.gt["frame"].to_numpy(np.int64)[reach])
         cell.append(c[reach])
         det.append((m.gt_det >= 0)[reach])
-        n_pts = _points_in_rows(root, sm.seq, m)
+        n_pts = points_in_rows(root, sm.seq, m.gt["frame"].to_numpy(np.int64), m.boxes)
         pts.append(None if n_pts is None else n_pts[reach])
         hit = np.nonzero(m.gt_det >= 0)[0]
         gtb.append(m.boxes[hit])

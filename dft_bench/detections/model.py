@@ -69,6 +69,11 @@ QUANTILE_LEVELS = (
 ERROR_COMPONENTS = ("near", "tangential", "dz", "log_l", "log_w", "log_h", "yaw")
 LIFETIME_BINS = ((1, 1), (2, 3), (4, 10**6))
 
+
+def lifetime_bin(life: int) -> int:
+    """Index of the :data:`LIFETIME_BINS` bin holding a false-positive track's lifetime (frames, >= 1)."""
+    return next(i for i, (lo, hi) in enumerate(LIFETIME_BINS) if lo <= life <= hi)
+
 Table = tuple[Any, ...]
 
 

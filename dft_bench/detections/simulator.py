@@ -26,18 +26,20 @@ from scipy.special import expit, ndtr, ndtri
 
 from dft_bench.detections.fit import (
     bin_index,
+    cells_of,
     conditional_logit,
     mixture_cdf,
+    points_in_rows,
     quality_bin,
     ray_extent,
     two_faces,
 )
 from dft_bench.detections.model import (
-    LIFETIME_BINS,
     QUANTILE_LEVELS,
     ClassModel,
     DetectorModel,
     bundled_model,
+    lifetime_bin,
 )
 from dft_bench.detections.sources import DETECTED_CLASSES
 from dft_data.geometry import points_in_boxes, wrap_angle
@@ -165,13 +167,6 @@ def _simulate_track(
             )
 
 
-def _cells(cm: ClassModel, boxes: NDArray[np.float64], rows: pd.DataFrame) -> NDArray[np.int64]:
-    r = bin_index(np.hypot(boxes[:, 0], boxes[:, 1]), cm.range_edges)
-    occ = np.clip(rows["occluded"].to_numpy(np.int64), 0, 3)
-    trunc = (rows["truncated"].to_numpy(np.float64) > 0).astype(np.int64)
-    return np.column_stack([r, occ, trunc])
-
-
 def _class_tracks(
     seed: int,
     seq: str,
@@ -201,7 +196,7 @@ def _class_tracks(
                 continue
             rows = rows[np.argsort(labels["frame"].to_numpy(np.int64)[rows], kind="stable")]
             fr = labels["frame"].to_numpy(np.int64)[rows]
-            cells = _cells(cm, boxes[rows], labels.iloc[rows])
+            cells = cells_of(boxes[rows], labels.iloc[rows], cm.range_edges)
             b = boxes[rows]
             scale = np.ones(len(rows))
             if factor is not None and stream == 0:
@@ -279,7 +274,7 @@ def _false_positives(
             z_s = rng.standard_normal((life, 2, 1))
             jit = rng.normal(0.0, fp.jitter, (life, 2))
             dims = np.array([np.interp(u[2], _LEVELS, fp.size[j]) for j in range(3)])
-            b_life = LIFETIME_BINS.index(next(b for b in LIFETIME_BINS if b[0] <= life <= b[1]))
+            b_life = lifetime_bin(life)
             if k < len(anchors):
                 dist = np.interp(u[0], _LEVELS, fp.offset_distance)
                 bearing = sign * np.interp(u[1], _LEVELS, fp.offset_bearing)
@@ -344,14 +339,7 @@ def simulate_sequence(
     n_frames = root.num_frames(seq)
     scans = set(root.scan_frames(seq)) if root.has_scans(seq) else set()
     frames = labels["frame"].to_numpy(np.int64)
-    n_points = None
-    if scans:
-        n_points = np.zeros(len(labels))
-        for f in np.unique(frames):
-            if int(f) in scans:
-                rows = np.nonzero(frames == f)[0]
-                inside = points_in_boxes(root.read_scan(seq, int(f)), boxes[rows])
-                n_points[rows] = np.bincount(inside + 1, minlength=len(rows) + 1)[1:]
+    n_points = points_in_rows(root, seq, frames, boxes) if scans else None
     cache: dict[int, NDArray[np.float64] | None] = {}
 
     def structure(f: int) -> NDArray[np.float64] | None:
