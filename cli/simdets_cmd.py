@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import click
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import (
     SeqmapOption,
     SeqsOption,
@@ -20,7 +20,6 @@ from dft_cli.options import (
     sequences_given,
     split_option,
 )
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from typer.core import TyperGroup
 
 from dft_data.errors import DftInputError
@@ -51,10 +50,7 @@ simdets_app = typer.Typer(
 
 @contextmanager
 def _bar(enabled: bool, what: str, total: int) -> Iterator[Callable[[int], None]]:
-    with Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=console, transient=True, disable=not (enabled and console.is_terminal),
-    ) as bar:
+    with progress_bar(enabled) as bar:
         task = bar.add_task(what, total=total)
         yield lambda n: bar.advance(task, n)
 

@@ -6,9 +6,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from dft_bench.constants import FLOW_SOURCES, TRACKERS
 from dft_data.errors import DftInputError
@@ -17,13 +16,6 @@ if TYPE_CHECKING:
     from dft_bench.trackers.runner import TrackerSpec
 
 TrackSplitOption = split_option("every sequence of ROOT that has a detection file in DETS")
-
-
-def _progress(enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=console, transient=True, disable=not (enabled and console.is_terminal),
-    )
 
 
 def track(
@@ -86,7 +78,7 @@ def track(
                         tr.velodyne_dir(s), f"no scans: {spec.key} needs the point clouds of sequence {s}"
                     )
         total = sum(tr.num_frames(s) for s in sequences)
-        with _progress(progress) as bar:
+        with progress_bar(progress) as bar:
             task = bar.add_task(spec.key, total=total)
             summary = run_tracker(tr, dets, out, spec, sequences, progress=(bar, task))
     console.print(
