@@ -33,6 +33,7 @@ from dft_data.geometry import (
     transform_boxes,
     wrap_angle,
 )
+from dft_data.geometry.bev_grid import grid_lookup, rect_grid
 from dft_data.gtdb.database import BOX_COLUMNS, GTDatabase
 
 
@@ -76,29 +77,8 @@ def near_mask(
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
     if len(c) == 0:
         return np.zeros(len(pts), dtype=bool)
-    lo = (c - r[:, None]).min(axis=0)
-    first = np.floor((c - r[:, None] - lo) / cell).astype(np.int64)
-    last = np.floor((c + r[:, None] - lo) / cell).astype(np.int64)
-    shape = last.max(axis=0) + 1
-    grid = np.zeros((int(shape[0]), int(shape[1])), dtype=bool)
-    for (x0, y0), (x1, y1) in zip(first, last, strict=True):
-        grid[x0 : x1 + 1, y0 : y1 + 1] = True
-    return _grid_lookup(pts, grid, float(lo[0]), float(lo[1]), float(cell))
-
-
-@numba.njit(cache=True)
-def _grid_lookup(
-    pts: NDArray[np.floating], grid: NDArray[np.bool_], x0: float, y0: float, cell: float
-) -> NDArray[np.bool_]:
-    n = pts.shape[0]
-    nx, ny = grid.shape
-    out = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        fx = (pts[i, 0] - x0) / cell
-        fy = (pts[i, 1] - y0) / cell
-        if fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny:
-            out[i] = grid[int(fx), int(fy)]
-    return out
+    grid, x0, y0 = rect_grid(c - r[:, None], c + r[:, None], cell)
+    return grid_lookup(pts, grid, x0, y0, float(cell))
 
 
 def box_index(
