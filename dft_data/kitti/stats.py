@@ -253,13 +253,6 @@ def compare(samples: RootSamples, reference: RootSamples) -> Comparison:
     )
 
 
-def compare_roots(
-    root: TrackingRoot, sequences: Iterable[str], reference: TrackingRoot, ref_sequences: Iterable[str]
-) -> Comparison:
-    """:class:`Comparison` of ``sequences`` of ``root`` against ``ref_sequences`` of ``reference``."""
-    return compare(root_samples(root, sequences), root_samples(reference, ref_sequences))
-
-
 def _fmt_q(q: list[float | None], digits: int) -> str:
     return " / ".join("-" if v is None else f"{v:.{digits}f}" for v in q)
 
