@@ -202,9 +202,10 @@ class _ClassData:
 
 def _loaded(rows: TrackRows, cls: str) -> NDArray[np.bool_]:
     wanted = (*LOADED_TYPES[cls], "dontcare")
+    types = rows.type.astype(str)
     hit = np.zeros(len(rows), dtype=bool)
     for w in wanted:
-        hit |= np.char.find(rows.type.astype(str), w) >= 0
+        hit |= np.char.find(types, w) >= 0
     return hit & ~((rows.track_id == -1) & (rows.type != "dontcare"))
 
 

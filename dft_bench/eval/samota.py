@@ -32,7 +32,13 @@ import trackeval
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from dft_bench.eval.ab3dmot_protocol import Ab3dmotSettings, ClearResult, SamotaResult, evaluate_class
+from dft_bench.eval.ab3dmot_protocol import (
+    Ab3dmotSettings,
+    ClearResult,
+    SamotaResult,
+    evaluate_class,
+    get_thresholds,
+)
 from dft_bench.eval.config import ClassRule, EvalConfig
 from dft_bench.eval.data import TrackRows
 from dft_bench.eval.kitti3d import ScoredSequence
@@ -78,21 +84,10 @@ def matched_confidences(data: dict[str, Any], threshold: float) -> list[float]:
 
 
 def recall_thresholds(scores: list[float], num_gt: int, points: int) -> tuple[list[float], list[float]]:
-    """AB3DMOT's ``getThresholds``: score thresholds and their recall points r = k / points, k >= 1."""
-    s = np.sort(np.asarray(scores, dtype=np.float64))[::-1]
-    thresholds: list[float] = []
-    recalls: list[float] = []
-    current = 0.0
-    for i, score in enumerate(s):
-        left = (i + 1) / num_gt
-        last = i == len(s) - 1
-        right = left if last else (i + 2) / num_gt
-        if not last and (right - current) < (current - left):
-            continue
-        thresholds.append(float(score))
-        recalls.append(current)
-        current += 1.0 / points
-    return thresholds[1 : points + 1], recalls[1 : points + 1]
+    """AB3DMOT's ``getThresholds`` (:func:`~dft_bench.eval.ab3dmot_protocol.get_thresholds`): score
+    thresholds and their recall points r = k / points, 1 <= k <= points."""
+    thresholds, recalls = get_thresholds(scores, num_gt, points)
+    return thresholds[:points], recalls[:points]
 
 
 def samota_scores(
