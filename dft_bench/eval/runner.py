@@ -240,15 +240,9 @@ def evaluate(
     unless ``allow_missing`` (then an empty result, with one warning); bad input raises
     :class:`DftInputError` naming the file and line."""
     cfg = config or EvalConfig(sim=sim, classes=tuple(classes), metrics=tuple(metrics))
-    root = TrackingRoot(gt_root)
-    folders = list_trackers(Path(trackers_dir), trackers)
-    names = list(folders)
-    seqs, scope = choose_sequences(root, sequences, folders)
-    warnings = missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
-    lengths = sequence_lengths(root, seqs)
     need_calib = cfg.sim != "2d" or ("samota" in cfg.metrics and cfg.samota_protocol == "dft")
-    gt_rows = {s: read_tracking_file(root.label_path(s), lengths[s]) for s in seqs}
-    calibs = {s: root.calib(s) for s in seqs} if need_calib else {}
+    inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, need_calib)
+    names, seqs, calibs = list(inp.folders), inp.seqs, inp.calibs
     metric_objs = _metric_objects(cfg)
 
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]] = {}
@@ -258,8 +252,7 @@ def evaluate(
             per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
             scored: dict[str, ScoredSequence] = {}
             for s in seqs:
-                trk = _tracker_rows(folders[name] / f"{s}.txt", lengths[s])
-                scored[s] = scored_sequence(s, lengths[s], cfg.sim, gt_rows[s], trk, calibs.get(s))
+                scored[s] = inp.scored(name, s, cfg.sim)
                 datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in cfg.classes], cfg)
                 for c, data in zip(cfg.classes, datas, strict=True):
                     per_cls[c][s] = {m: _eval_sequence(obj, data) for m, obj in metric_objs.items()}
@@ -277,7 +270,45 @@ def evaluate(
                     per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], cfg, on_point)
             details[name] = per_cls
 
-    return _result(cfg, seqs, names, details, warnings, scope)
+    return _result(cfg, seqs, names, details, inp.warnings, inp.scope)
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """What :func:`evaluate` and :func:`evaluate_units` read before scoring: the trackers' result folders,
+    the sequences chosen (with the scope line and missing-file warnings), their lengths, ground truth and
+    calibrations (empty unless needed)."""
+
+    folders: dict[str, Path]
+    seqs: list[str]
+    scope: str
+    warnings: list[str]
+    lengths: dict[str, int]
+    gt_rows: dict[str, TrackRows]
+    calibs: dict[str, Calib]
+
+    def scored(self, name: str, seq: str, sim: str) -> ScoredSequence:
+        """Tracker ``name``'s result file of ``seq`` boxed and compared with the ground truth."""
+        trk = _tracker_rows(self.folders[name] / f"{seq}.txt", self.lengths[seq])
+        return scored_sequence(seq, self.lengths[seq], sim, self.gt_rows[seq], trk, self.calibs.get(seq))
+
+
+def _read_inputs(
+    gt_root: Path,
+    trackers_dir: Path,
+    sequences: list[str] | None,
+    trackers: list[str] | None,
+    allow_missing: bool,
+    need_calib: bool,
+) -> _Inputs:
+    root = TrackingRoot(gt_root)
+    folders = list_trackers(Path(trackers_dir), trackers)
+    seqs, scope = choose_sequences(root, sequences, folders)
+    warnings = missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
+    lengths = sequence_lengths(root, seqs)
+    gt_rows = {s: read_tracking_file(root.label_path(s), lengths[s]) for s in seqs}
+    calibs = {s: root.calib(s) for s in seqs} if need_calib else {}
+    return _Inputs(folders, seqs, scope, warnings, lengths, gt_rows, calibs)
 
 
 def _as_3d(scored: ScoredSequence, calib: Calib) -> ScoredSequence:
@@ -359,24 +390,17 @@ def evaluate_units(
     ``{tracker: {class: [HOTA result dict per unit]}}`` in that order. Result files are found and checked
     as in :func:`evaluate`."""
     cfg = EvalConfig(sim=sim, classes=tuple(classes), metrics=("hota",))
-    root = TrackingRoot(gt_root)
-    folders = list_trackers(Path(trackers_dir), trackers)
-    names = list(folders)
-    seqs, scope = choose_sequences(root, sequences, folders)
-    missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
-    lengths = sequence_lengths(root, seqs)
-    gt_rows = {s: read_tracking_file(root.label_path(s), lengths[s]) for s in seqs}
-    calibs = {s: root.calib(s) for s in seqs} if cfg.sim != "2d" else {}
+    inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, cfg.sim != "2d")
+    seqs = inp.seqs
     hota = trackeval.metrics.HOTA()
-    windows = {s: frame_windows(lengths[s], window) for s in seqs}
+    windows = {s: frame_windows(inp.lengths[s], window) for s in seqs}
     units = [f"{s}[{a}:{b}]" for s in seqs for a, b in windows[s]]
     out: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for name in names:
+    for name in inp.folders:
         out[name] = {c: [] for c in cfg.classes}
         for s in seqs:
-            trk = _tracker_rows(folders[name] / f"{s}.txt", lengths[s])
-            scored = scored_sequence(s, lengths[s], cfg.sim, gt_rows[s], trk, calibs.get(s))
-            datas = preprocess_sequence(scored, [CLASS_RULES[c] for c in cfg.classes], cfg)
+            rules = [CLASS_RULES[c] for c in cfg.classes]
+            datas = preprocess_sequence(inp.scored(name, s, cfg.sim), rules, cfg)
             for c, data in zip(cfg.classes, datas, strict=True):
                 out[name][c] += [_eval_sequence(hota, window_data(data, a, b)) for a, b in windows[s]]
     return units, out
