@@ -13,8 +13,8 @@ from rich.table import Table
 
 from dft_bench.eval.runner import EvalResult
 from dft_bench.eval.samota_report import curve_figure as samota_curve_figure
-from dft_bench.eval.samota_report import figure_bytes, has_curves, printouts, samota_markdown
-from dft_data.atomic import write_bytes, write_json, write_text
+from dft_bench.eval.samota_report import has_curves, printouts, samota_markdown
+from dft_data.atomic import write_json, write_text
 from dft_data.plotting import SERIES, line_handle, new_figure, save_figure, style
 
 PLOT_FIELDS = ("HOTA", "DetA", "AssA")
@@ -176,10 +176,7 @@ def write_reports(result: EvalResult, out_dir: str | Path) -> list[Path]:
         written.append(out / "samota.md")
         for cls in result.config.classes:
             if has_curves(result, cls):
-                fig = samota_curve_figure(result, cls)
-                for fmt in ("png", "pdf"):
-                    write_bytes(out / f"samota_{cls}.{fmt}", figure_bytes(fig, fmt))
-                    written.append(out / f"samota_{cls}.{fmt}")
+                written += save_figure(samota_curve_figure(result, cls), out / f"samota_{cls}")
                 samota_plots[cls] = f"samota_{cls}.png"
         for tracker, text in printouts(result).items():
             write_text(out / f"samota_{tracker}_ab3dmot.txt", text)

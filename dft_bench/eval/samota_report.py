@@ -5,8 +5,6 @@ MOTP, precision, F1, FP, FN against recall) as PNG and PDF, one figure per class
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -136,13 +134,6 @@ def curve_figure(result: EvalResult, cls: str) -> Figure:
                   title=f"{cfg.samota_protocol} protocol, {cfg.samota_sim} >= {cfg.samota_threshold}")
     fig.tight_layout()
     return fig
-
-
-def figure_bytes(fig: Figure, fmt: str) -> bytes:
-    """The figure as PNG (200 dpi) or PDF bytes."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format=fmt, dpi=200)
-    return buf.getvalue()
 
 
 def printouts(result: EvalResult) -> dict[str, str]:
