@@ -69,11 +69,9 @@ def choose_sequences(
 def refuse_inside_inputs(out: Path, inputs: Mapping[str, Path | None], option: str = "--out") -> None:
     """Raise :class:`DftInputError` when the output folder ``out`` is, or lies inside, one of ``inputs``
     (``{name: path}``, e.g. ``{"ROOT": root}``): a command never writes into its inputs."""
-    target = out.resolve()
+    from dft_data.atomic import is_within
+
     for name, path in inputs.items():
-        if path is None:
-            continue
-        source = path.resolve()
-        if target == source or source in target.parents:
+        if path is not None and is_within(out, path):
             raise DftInputError(option, f"{out} is inside the input {name} ({path}); "
                                 "choose a folder outside the inputs")

@@ -51,7 +51,7 @@ from dft_bench.eval.bootstrap import (
 from dft_bench.eval.runner import evaluate_units
 from dft_bench.trackers.flow_sources import FlowSource, ModelFlow
 from dft_bench.trackers.runner import RunSummary, parse_tracker_key, run_tracker
-from dft_data.atomic import write_json, write_text
+from dft_data.atomic import is_within, write_json, write_text
 from dft_data.errors import DftInputError
 from dft_data.hardset import HardsetConfig, make_hardset
 from dft_data.kitti import TrackingRoot, lidar_boxes_to_labels, resolve_sequences, write_tracking_labels
@@ -150,14 +150,12 @@ def _synth_root(out: Path, cfg: SynthConfig, seed: int) -> Path:
 
 def _check_out(out: Path, inputs: list[Path]) -> None:
     """OUT must not be an input or inside one, and no input may be a folder the bench writes."""
-    o = out.resolve()
-    written = [o / "data", o / "trackers", o / "plots"] + [o / "dets" / n for n in DATASETS[1:]]
-    written += [o / "dets" / f"{n}_model" for n in DATASETS]
+    written = [out / "data", out / "trackers", out / "plots"] + [out / "dets" / n for n in DATASETS[1:]]
+    written += [out / "dets" / f"{n}_model" for n in DATASETS]
     for p in inputs:
-        r = p.resolve()
-        if o == r or r in o.parents:
+        if is_within(out, p):
             raise DftInputError(out, f"OUT must not be {p} or inside it: the bench never writes an input")
-        if any(r == w or w in r.parents for w in written):
+        if any(is_within(p, w) for w in written):
             raise DftInputError(p, f"an input inside what the bench writes in {out}; choose another --out")
 
 

@@ -70,3 +70,10 @@ def write_npz(path: str | Path, **arrays: Any) -> None:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     write_bytes(path, buf.getvalue())
+
+
+def is_within(path: str | Path, folder: str | Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies inside it (both resolved): the test behind every command's
+    refusal to write into its inputs."""
+    p, f = Path(path).resolve(), Path(folder).resolve()
+    return p == f or f in p.parents

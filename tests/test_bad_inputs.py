@@ -463,3 +463,15 @@ def test_version() -> None:
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.stdout == f"dft {metadata.version('detflowtrack')}\n"
 
+
+
+def test_is_within_is_the_one_inside_rule(tmp_path: Path) -> None:
+    from dft_data.atomic import is_within
+
+    (tmp_path / "root" / "a").mkdir(parents=True)
+    (tmp_path / "link").symlink_to(tmp_path / "root")
+    assert is_within(tmp_path / "root", tmp_path / "root")
+    assert is_within(tmp_path / "root" / "a" / "new", tmp_path / "root")
+    assert is_within(tmp_path / "link" / "a", tmp_path / "root")  # resolved, so a link does not hide it
+    assert not is_within(tmp_path / "rootx", tmp_path / "root")  # a name prefix is not a parent
+    assert not is_within(tmp_path, tmp_path / "root")

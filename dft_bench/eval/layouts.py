@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dft_data.atomic import is_within
 from dft_data.errors import DftInputError
 
 #: Result sub-folders of a tracker folder, in order of preference.
@@ -76,13 +77,8 @@ def select_tracker(trackers: dict[str, Path], name: str | None, trackers_dir: st
     return name, trackers[name]
 
 
-def _inside(path: Path, folder: Path) -> bool:
-    p, f = path.resolve(), folder.resolve()
-    return p == f or f in p.parents
-
-
 def check_output_folder(out: str | Path, inputs: dict[str, str | Path]) -> None:
     """Refuse an output folder that is, or lies inside, one of the input folders ``{what: folder}``."""
     for what, folder in inputs.items():
-        if _inside(Path(out), Path(folder)):
+        if is_within(out, folder):
             raise DftInputError(out, f"output lies inside the {what} {folder}; choose another output folder")
