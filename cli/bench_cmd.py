@@ -10,9 +10,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import SeqmapOption, SeqsOption, split_option
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 if TYPE_CHECKING:
@@ -62,8 +61,7 @@ def _run(
     from dft_bench.bench import run_bench
 
     with input_errors():
-        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console,
-                       transient=True, disable=not console.is_terminal)
+        bar = progress_bar()
         with bar:
             result = run_bench(
                 out, root, config, seed, split, seqs, dets, seqmap=seqmap, progress=bar,
