@@ -95,3 +95,17 @@ def test_fps_selection_distances_never_grow(pts: np.ndarray) -> None:
     assert all(d[k] >= d[k + 1] - 1e-9 for k in range(len(d) - 1))
     unique = np.unique(pts, axis=0).shape[0]
     assert len(np.unique(pts[idx], axis=0)) == min(m, unique) or d[-1] == 0.0
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_knn_tree_path_agrees_with_brute_force(k: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dft_bench.model.ops as ops
+
+    rng = np.random.default_rng(11)
+    ref = torch.from_numpy(rng.uniform(-30, 30, size=(500, 3)).astype(np.float32))
+    q = torch.from_numpy(rng.uniform(-30, 30, size=(4000, 3)).astype(np.float32))
+    d_brute, i_brute = knn(q, ref, k)
+    monkeypatch.setattr(ops, "_KD_TREE_MIN_PAIRS", 1)
+    d_tree, i_tree = ops.knn(q, ref, k)
+    assert torch.equal(i_tree, i_brute)
+    assert torch.equal(d_tree, d_brute)

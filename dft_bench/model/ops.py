@@ -3,10 +3,15 @@ inverse-distance interpolation."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 _KNN_CHUNK_ELEMENTS = 1 << 22  # distance-matrix entries per chunk (16 MB of float32)
+#: On the CPU, a k-d tree finds the neighbours when query x reference pairs reach this many (the dense
+#: interpolation of a whole scan: 127k points x 1024 key points, 6x faster than the chunked brute force).
+_KD_TREE_MIN_PAIRS = 1 << 24
 
 
 @torch.no_grad()
@@ -45,21 +50,36 @@ def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """The k nearest points of ``ref`` (N, 3) for every point of ``query`` (M, 3).
 
     Returns (distances (M, k) Euclidean, ascending; indices (M, k) int64 into ref). Needs N >= k.
-    The distance matrix is built in chunks of query rows to bound memory. No gradient flows through the
-    indices; the distances are recomputed from the inputs, so they are differentiable.
+    The distance matrix is built in chunks of query rows to bound memory; large CPU queries use a k-d
+    tree instead (exact as well; only the order of equidistant neighbours may differ). No gradient flows
+    through the indices; the distances are recomputed from the inputs, so they are differentiable.
     """
     n = ref.shape[0]
     if n < k:
         raise ValueError(f"knn needs at least k={k} reference points, got {n}")
-    chunk = max(1, _KNN_CHUNK_ELEMENTS // max(n, 1))
-    parts = []
-    with torch.no_grad():
-        for start in range(0, query.shape[0], chunk):
-            d2 = torch.cdist(query[start : start + chunk], ref).pow(2)
-            parts.append(torch.topk(d2, k, dim=1, largest=False, sorted=True).indices)
-    idx = torch.cat(parts) if parts else torch.zeros((0, k), dtype=torch.long, device=query.device)
+    if query.device.type == "cpu" and query.shape[0] * n >= _KD_TREE_MIN_PAIRS:
+        idx = _tree_knn(query, ref, k)
+    else:
+        idx = _brute_knn(query, ref, k)
     dist = (query[:, None, :] - ref[idx]).pow(2).sum(-1).clamp_min(1e-20).sqrt()
     return dist, idx
+
+
+@torch.no_grad()
+def _brute_knn(query: Tensor, ref: Tensor, k: int) -> Tensor:
+    chunk = max(1, _KNN_CHUNK_ELEMENTS // max(ref.shape[0], 1))
+    parts = []
+    for start in range(0, query.shape[0], chunk):
+        d2 = torch.cdist(query[start : start + chunk], ref).pow(2)
+        parts.append(torch.topk(d2, k, dim=1, largest=False, sorted=True).indices)
+    return torch.cat(parts) if parts else torch.zeros((0, k), dtype=torch.long, device=query.device)
+
+
+@torch.no_grad()
+def _tree_knn(query: Tensor, ref: Tensor, k: int) -> Tensor:
+    tree = cKDTree(ref.detach().cpu().numpy().astype(np.float64))
+    _, idx = tree.query(query.detach().cpu().numpy().astype(np.float64), k=k, workers=torch.get_num_threads())
+    return torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(query.shape[0], k))
 
 
 def interpolate(query: Tensor, ref: Tensor, ref_values: Tensor, k: int = 3, eps: float = 1e-8) -> Tensor:
