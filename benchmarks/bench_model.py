@@ -18,7 +18,7 @@ import torch
 
 from dft_bench.model.api import ModelRunner, load_bundled_model, load_model
 from dft_bench.model.data import RootPairs
-from dft_bench.model.evaluate import evaluate_pairs
+from dft_bench.model.evaluate import AP_IOU, AP_IOU_LOOSE, evaluate_pairs
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import resolve_sequences
 
@@ -59,15 +59,19 @@ def main() -> None:
     print(f"root {args.root}, sequences {', '.join(seqs)}, torch threads {torch.get_num_threads()}")
     print(
         f"{'run':<40} {'EPE model':>9} {'EPE icp':>8} {'ratio':>6} {'AP car':>7} {'AP ped':>7} {'AP cyc':>7}"
+        f"   AP at BEV IoU {AP_IOU['Car']} / {AP_IOU['Pedestrian']} / {AP_IOU['Cyclist']}"
+        f" (in brackets {AP_IOU_LOOSE['Car']} / {AP_IOU_LOOSE['Pedestrian']} / {AP_IOU_LOOSE['Cyclist']})"
     )
     for name, runner in runs:
         pairs = RootPairs(root, seqs, runner.cfg)
         step = max(1, -(-len(pairs) // args.max_pairs)) if args.max_pairs else 1
-        s = evaluate_pairs(runner, pairs, range(0, len(pairs), step), progress=False)
+        s = evaluate_pairs(runner, pairs, range(0, len(pairs), step))
         ap_ = [100.0 * s.ap[c] for c in ("Car", "Pedestrian", "Cyclist")]
+        loose = " / ".join(f"{100.0 * s.ap_loose[c]:.1f}" for c in ("Car", "Pedestrian", "Cyclist"))
         print(
             f"{name:<40} {s.epe_model:9.3f} {s.epe_icp:8.3f} {s.epe_model / s.epe_icp:6.2f} "
-            f"{ap_[0]:7.1f} {ap_[1]:7.1f} {ap_[2]:7.1f}   ({s.pairs} pairs, {s.inbox_points} in-box points)"
+            f"{ap_[0]:7.1f} {ap_[1]:7.1f} {ap_[2]:7.1f}   ({loose}; {s.pairs} pairs, "
+            f"{s.inbox_points} in-box points)"
         )
     full, flow_only, n = time_pair(runs[0][1], RootPairs(root, seqs, runs[0][1].cfg), args.repeats)
     print(f"inference per frame pair ({n} points in frame t-1), {runs[0][0]}:")

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
 
 from dft_data.errors import DftInputError
@@ -79,7 +79,11 @@ def model_eval_cmd(
         if len(pairs) == 0:
             raise DftInputError(root, f"no frame pairs with scans in sequences {', '.join(chosen)}")
         step = max(1, -(-len(pairs) // max_pairs)) if max_pairs else 1
-        scores = evaluate_pairs(runner, pairs, range(0, len(pairs), step), icp=icp)
+        chosen_pairs = range(0, len(pairs), step)
+        with progress_bar() as bar:
+            task = bar.add_task("evaluate", total=len(chosen_pairs))
+            scores = evaluate_pairs(runner, pairs, chosen_pairs, icp=icp,
+                                    progress=lambda done, _: bar.update(task, completed=done))
         result = {"root": str(root), "sequences": chosen, **scores.to_dict()}
         if json_out is not None:
             write_json(json_out, result)

@@ -7,7 +7,14 @@ import pytest
 
 pytest.importorskip("torch")
 
-from dft_bench.model.evaluate import average_precision, match_frame  # noqa: E402
+from dft_bench.model.evaluate import (  # noqa: E402
+    AP_IOU,
+    AP_IOU_LOOSE,
+    _ApAccumulator,
+    average_precision,
+    match_frame,
+)
+from dft_bench.trackers.common import Detections  # noqa: E402
 
 
 def test_average_precision_hand_cases() -> None:
@@ -40,3 +47,17 @@ def test_match_frame_greedy_by_score_with_dont_care() -> None:
     assert counted.tolist() == [True, True, False, True]
     tp, counted = match_frame(det[:0], scores[:0], gt, care, 0.5)
     assert tp.shape == (0,)
+
+
+def test_ap_thresholds_are_kittis_and_the_loose_ones() -> None:
+    """A car shifted 0.8 m along its 4 m length overlaps its label by BEV IoU 3.2 / 4.8 = 0.667: a true
+    positive at the loose 0.5, a false positive (and a miss) at KITTI's 0.7."""
+    assert AP_IOU == {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+    assert AP_IOU_LOOSE == {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
+    gt = np.array([[10.0, 0, 0, 4.0, 2.0, 1.5, 0.0]])
+    det = Detections(gt + [0.8, 0, 0, 0, 0, 0, 0], np.array([1.0]), np.array(["Car"]))
+    strict, loose = _ApAccumulator(AP_IOU), _ApAccumulator(AP_IOU_LOOSE)
+    for acc in (strict, loose):
+        acc.add(det, gt, np.array(["Car"]), np.array([True]))
+    assert strict.ap()["Car"] == 0.0
+    assert loose.ap()["Car"] == 1.0

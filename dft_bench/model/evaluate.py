@@ -3,19 +3,19 @@ average precision by rotated BEV IoU.
 
 Ground truth: objects of frame t-1 whose box centre lies inside the model's point range; in-box points are
 those of such boxes with a valid flow label (their track has a box at t). Detection AP per class follows
-KITTI's R40 protocol (precision interpolated at 40 recall levels) with greedy matching by score; ground
+KITTI's R40 protocol (precision interpolated at 40 recall levels) with greedy matching by score, at KITTI's
+BEV IoU thresholds (car 0.7, pedestrian and cyclist 0.5) and at looser ones (0.5 / 0.25 / 0.25); ground
 truth with fewer than ``min_points`` points is "don't care" (a detection on it is neither TP nor FP).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from rich.progress import track
 
 from dft_bench.model.api import ModelRunner
 from dft_bench.model.config import CLASSES
@@ -26,8 +26,10 @@ from dft_data.augment.sample import AugmentedPair
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN
 from dft_data.geometry import bev_iou, grow_boxes, points_in_boxes
 
-AP_IOU: dict[str, float] = {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
-"""BEV IoU thresholds of a true positive per class."""
+AP_IOU: dict[str, float] = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+"""BEV IoU thresholds of a true positive per class: KITTI's (moderate BEV benchmark)."""
+AP_IOU_LOOSE: dict[str, float] = {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
+"""Looser thresholds, reported beside KITTI's (KITTI's 'easy' overlap for cars, half that for the others)."""
 
 
 def average_precision(
@@ -79,6 +81,7 @@ def match_frame(
 
 @dataclass
 class _ApAccumulator:
+    thresholds: dict[str, float]
     scores: dict[str, list[float]] = field(default_factory=lambda: {c: [] for c in CLASSES})
     tps: dict[str, list[bool]] = field(default_factory=lambda: {c: [] for c in CLASSES})
     num_gt: dict[str, int] = field(default_factory=lambda: dict.fromkeys(CLASSES, 0))
@@ -86,7 +89,8 @@ class _ApAccumulator:
     def add(self, det: Detections, gt_boxes: NDArray, gt_classes: NDArray, gt_care: NDArray) -> None:
         for c in CLASSES:
             dm, gm = det.classes == c, gt_classes == c
-            tp, counted = match_frame(det.boxes[dm], det.scores[dm], gt_boxes[gm], gt_care[gm], AP_IOU[c])
+            tp, counted = match_frame(det.boxes[dm], det.scores[dm], gt_boxes[gm], gt_care[gm],
+                                       self.thresholds[c])
             self.scores[c].extend(det.scores[dm][counted].tolist())
             self.tps[c].extend(tp[counted].tolist())
             self.num_gt[c] += int(gt_care[gm].sum())
@@ -109,12 +113,14 @@ def _finite(v: float) -> float | None:
 
 @dataclass(frozen=True)
 class ModelScores:
-    """EPE3D (m) over in-box points for the model and the icp source, AP (R40, %) per class, the number
-    of pairs and in-box points, and the model's mean inference time per pair (s)."""
+    """EPE3D (m) over in-box points for the model and the icp source, AP (R40, fraction) per class at
+    :data:`AP_IOU` and at :data:`AP_IOU_LOOSE`, the number of pairs and in-box points, and the model's mean
+    inference time per pair (s)."""
 
     epe_model: float
     epe_icp: float
     ap: dict[str, float]
+    ap_loose: dict[str, float]
     pairs: int
     inbox_points: int
     seconds_per_pair: float
@@ -126,6 +132,8 @@ class ModelScores:
             "epe3d_inbox_icp_m": _finite(self.epe_icp),
             "ap_r40_percent": {c: _finite(100.0 * v) for c, v in self.ap.items()},
             "ap_bev_iou": AP_IOU,
+            "ap_r40_percent_loose": {c: _finite(100.0 * v) for c, v in self.ap_loose.items()},
+            "ap_bev_iou_loose": AP_IOU_LOOSE,
             "pairs": self.pairs,
             "inbox_points": self.inbox_points,
             "seconds_per_pair": self.seconds_per_pair,
@@ -138,16 +146,17 @@ def evaluate_pairs(
     indices: Sequence[int] | None = None,
     icp: bool = True,
     min_points: int = 5,
-    progress: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ModelScores:
-    """Score the runner on pairs of ``pairs`` (all by default); see the module docstring."""
+    """Score the runner on pairs of ``pairs`` (all by default); see the module docstring. ``progress``
+    is called with (pairs done, pairs) after each pair."""
     idx = list(range(len(pairs))) if indices is None else list(indices)
-    acc = _ApAccumulator()
+    accs = (_ApAccumulator(AP_IOU), _ApAccumulator(AP_IOU_LOOSE))
     err_model: list[NDArray[np.float64]] = []
     err_icp: list[NDArray[np.float64]] = []
     icp_source = IcpFlow()
     seconds = 0.0
-    for i in track(idx, description="evaluate", disable=not progress):
+    for done, i in enumerate(idx, 1):
         pair: AugmentedPair = pairs.pair(i)
         t0 = time.perf_counter()
         det1, _, flow = runner.detect_and_flow(pair.points1, pair.points2)
@@ -167,18 +176,18 @@ def evaluate_pairs(
         gt_boxes, gt_cls = pair.boxes1[cls_keep], pair.classes1[cls_keep]
         counts = np.bincount(box_of[box_of >= 0], minlength=len(boxes1)) if len(boxes1) else np.zeros(0, int)
         care = counts[np.flatnonzero(cls_keep[keep])] >= min_points if len(boxes1) else np.zeros(0, bool)
-        acc.add(
-            Detections(det1.boxes, det1.scores, np.asarray(det1.classes, dtype=np.str_)),
-            gt_boxes,
-            gt_cls,
-            care,
-        )
+        det = Detections(det1.boxes, det1.scores, np.asarray(det1.classes, dtype=np.str_))
+        for acc in accs:
+            acc.add(det, gt_boxes, gt_cls, care)
+        if progress is not None:
+            progress(done, len(idx))
     em = np.concatenate(err_model) if err_model else np.zeros(0)
     ei = np.concatenate(err_icp) if err_icp else np.zeros(0)
     return ModelScores(
         epe_model=float(em.mean()) if em.size else float("nan"),
         epe_icp=float(ei.mean()) if ei.size else float("nan"),
-        ap=acc.ap(),
+        ap=accs[0].ap(),
+        ap_loose=accs[1].ap(),
         pairs=len(idx),
         inbox_points=int(em.size),
         seconds_per_pair=seconds / max(1, len(idx)),
