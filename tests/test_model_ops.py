@@ -10,7 +10,7 @@ from hypothesis.extra.numpy import arrays
 
 torch = pytest.importorskip("torch")
 
-from dft_bench.model.ops import farthest_point_sample, interpolate, knn  # noqa: E402
+from dft_bench.model.ops import above_ground, farthest_point_sample, interpolate, knn  # noqa: E402
 
 
 def fps_reference(p: np.ndarray, m: int) -> np.ndarray:
@@ -109,3 +109,29 @@ def test_knn_tree_path_agrees_with_brute_force(k: int, monkeypatch: pytest.Monke
     d_tree, i_tree = ops.knn(q, ref, k)
     assert torch.equal(i_tree, i_brute)
     assert torch.equal(d_tree, d_brute)
+
+
+def test_above_ground_per_cell_hand_case() -> None:
+    """Two 2 m cells: ground at z -1.7 in the first and -1.2 in the second (a slope); a point 0.1 m above
+    its cell's lowest point is ground at height 0.25, one 0.3 m above is not."""
+    xyz = torch.tensor([
+        [0.5, 0.5, -1.7], [1.5, 0.2, -1.6], [1.0, 1.0, -1.4],   # cell (0, 0)
+        [2.5, 0.5, -1.2], [3.9, 1.9, -1.1], [3.0, 1.0, -0.5],   # cell (1, 0)
+    ])
+    assert above_ground(xyz, 2.0, 0.25).tolist() == [False, False, True, False, False, True]
+
+
+def test_keypoints_above_ground_skip_the_ground() -> None:
+    from dft_bench.model.config import ModelConfig
+    from dft_bench.model.network import build_network
+
+    rng = np.random.default_rng(5)
+    ground = np.c_[rng.uniform(0, 40, (3000, 2)), rng.normal(-1.7, 0.01, 3000)]
+    car = np.c_[rng.uniform(10, 14, (200, 1)), rng.uniform(-1, 1, (200, 1)),
+                rng.uniform(-1.4, -0.2, (200, 1))]
+    xyz = torch.from_numpy(np.r_[ground, car].astype(np.float32))
+    off = build_network(ModelConfig(num_keypoints=64, input_points=64))
+    on = build_network(ModelConfig(num_keypoints=64, input_points=64, keypoint_ground_height=0.25))
+    assert (off.keypoint_index(xyz) < 3000).sum() > 32  # FPS over everything: mostly ground
+    idx = on.keypoint_index(xyz)
+    assert (idx >= 3000).all() and len(set(idx.tolist())) == 64

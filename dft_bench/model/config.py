@@ -43,11 +43,16 @@ class ModelConfig:
     det_channels / flow_channels: widths of the two parallel feature MLPs; cost_k: the K nearest points
     of frame t per point of frame t-1 in the cost layer; guidance: detection-guided weights (eq. 4-6)
     or, off, the learned weight w = MLP(p_i - p_j) of eq. 3; guidance_eps (m): added to both distances
-    before the reciprocal; flow_k: neighbours of the point-conv flow calculation layer.
+    before the reciprocal; flow_k: neighbours of the point-conv flow calculation layer;
+    keypoint_ground_height (m): when > 0, key points are sampled only among the points more than this
+    above the lowest point of their BEV cell (``keypoint_ground_cell`` m square), so that the ground
+    does not take most of them (all points when fewer remain than key points); 0: FPS over all points.
     """
 
     num_keypoints: int = 2048
     input_points: int = 16384
+    keypoint_ground_height: float = 0.0
+    keypoint_ground_cell: float = 2.0
     point_range: tuple[float, ...] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     det_channels: int = 64
@@ -201,6 +206,8 @@ def validate(cfg: Config, path: Path) -> None:
         ),
         (m.cost_k >= 1 and m.flow_k >= 1 and m.interp_k >= 1, "model k values must be >= 1"),
         (m.guidance_eps > 0, "model.guidance_eps must be > 0"),
+        (m.keypoint_ground_height >= 0, "model.keypoint_ground_height must be >= 0"),
+        (m.keypoint_ground_cell > 0, "model.keypoint_ground_cell must be > 0"),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
         (m.backbone.name in ("set_abstraction",), f"unknown backbone {m.backbone.name!r}"),
         (

@@ -17,7 +17,7 @@ from dft_bench.model.heads import (
     detection_vectors,
     point_detections,
 )
-from dft_bench.model.ops import farthest_point_sample, interpolate
+from dft_bench.model.ops import above_ground, farthest_point_sample, interpolate
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ class DetFlowNet(nn.Module):
 
     def encode(self, points: Tensor) -> FrameEncoding:
         """points (N, 4) x y z reflectance of one frame -> its :class:`FrameEncoding`."""
-        idx = farthest_point_sample(points[:, :3], self.cfg.num_keypoints)
+        idx = self.keypoint_index(points[:, :3])
         kp = points[idx, :3]
         features = self.backbone(points, kp)
         det_f, flow_f = self.det_mlp(features), self.flow_mlp(features)
@@ -73,6 +73,16 @@ class DetFlowNet(nn.Module):
         return FrameEncoding(
             idx, kp, flow_f, logits, codes, boxes, scores, classes, detection_vectors(boxes, scores)
         )
+
+    def keypoint_index(self, xyz: Tensor) -> Tensor:
+        """Indices (M,) into ``xyz`` (N, 3) of the key points: FPS, above the ground when configured."""
+        m, c = self.cfg.num_keypoints, self.cfg
+        if c.keypoint_ground_height > 0:
+            high = above_ground(xyz, c.keypoint_ground_cell, c.keypoint_ground_height)
+            candidates = torch.nonzero(high)[:, 0]
+            if candidates.shape[0] >= m:
+                return candidates[farthest_point_sample(xyz[candidates], m)]
+        return farthest_point_sample(xyz, m)
 
     def keypoint_flow(self, e1: FrameEncoding, e2: FrameEncoding) -> Tensor:
         """Flow (M1, 3) of frame t-1's key points into frame t's lidar coordinates."""

@@ -46,6 +46,18 @@ def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     return idx
 
 
+@torch.no_grad()
+def above_ground(xyz: Tensor, cell: float, height: float) -> Tensor:
+    """(N,) bool: the points of ``xyz`` (N, 3) more than ``height`` above the lowest point of their BEV
+    cell (``cell`` x ``cell`` m squares of x, y)."""
+    ij = torch.floor(xyz[:, :2] / cell).long()
+    ij = ij - ij.min(dim=0).values
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    low = torch.full((int(key.max()) + 1,), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    low = low.scatter_reduce(0, key, xyz[:, 2], reduce="amin")
+    return xyz[:, 2] > low[key] + height
+
+
 def knn(query: Tensor, ref: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """The k nearest points of ``ref`` (N, 3) for every point of ``query`` (M, 3).
 
