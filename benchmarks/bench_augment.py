@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from dft_data.augment import AugmentConfig, AugmentedPair, GTSampler, GTSampling, PairAugmentor  # noqa: E402
+from dft_data.augment import AugmentConfig, GTSampler, GTSampling, PairAugmentor  # noqa: E402
 from dft_data.augment.run import root_pairs  # noqa: E402
 from dft_data.flow.pairs import load_pair  # noqa: E402
 from dft_data.gtdb import build_gtdb  # noqa: E402
@@ -44,7 +44,7 @@ def main() -> None:
         # The database comes from other scenes, as a training set's does for any one frame.
         db_cfg = SynthConfig(n_seqs=2, n_frames=args.frames, first_seq=5)
         db_root = synthesize(Path(tmp) / "db_root", db_cfg, seed=args.seed + 1)
-        db = build_gtdb(db_root, Path(tmp) / "gtdb", "tracking", progress=False)
+        db = build_gtdb(TrackingRoot(db_root), Path(tmp) / "gtdb")
         tr = TrackingRoot(root)
         pairs = root_pairs(tr)
         load_pair(tr, *pairs[0])  # warm caches and numba
@@ -73,7 +73,7 @@ def main() -> None:
             t_aug = (time.perf_counter() - t0) / len(loaded)
             c_aug = (time.process_time() - c0) / len(loaded)
             sampler = GTSampler(gt, db)
-            drawn = sum(sum(sampler.wanted(AugmentedPair.from_frame_pair(p))) for p in loaded)
+            drawn = sum(sum(sampler.wanted(p)) for p in loaded)
             target = 2.5 if occ else 2.0
             print(
                 f"augment [{name}]: {1e3 * t_aug:.1f} ms a pair wall, {1e3 * c_aug:.1f} ms CPU "

@@ -40,11 +40,13 @@ import trackeval  # noqa: E402
 
 from dft_bench.eval import EvalConfig, evaluate  # noqa: E402
 from dft_bench.eval.data import read_tracking_file, sequence_lengths  # noqa: E402
-from dft_bench.eval.perturb import perturbed_result  # noqa: E402
 from dft_bench.eval.samota_report import printouts  # noqa: E402
 from dft_data.kitti.root import TrackingRoot  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the test-input generator lives with the tests
+from perturb_tracks import perturbed_result  # noqa: E402
+
 SAMOTA_SEQS = ("0001", "0006", "0008", "0010", "0012")
 SCRIPT_SECONDS, SCRIPT_FRAMES = 108.0, 3908  # AB3DMOT's script, 11 val sequences, 3 classes, 3D 0.25, 2 cores
 

@@ -3,18 +3,23 @@
     .venv/bin/python benchmarks/bench_flow.py [--frames 20] [--copies 4] [--seed 0] [--repeats 3]
     .venv/bin/python benchmarks/bench_flow.py --root ROOT [--seq 0000]
     .venv/bin/python benchmarks/bench_flow.py --margin-study [--frames 20]
+    .venv/bin/python benchmarks/bench_flow.py --workers-scaling [--pairs 400] [--repeats 3]
 
 Without --root a synthetic root (one sequence, HDL-64E-like scans of ~120k points) is made in a temporary
 folder. The floor of a pair is reading both scans (fully, not just mapping them) and writing an npz of the
 same arrays; the labelling is the whole job (read the scan of t-1, label it, write the npz), timed pair by
 pair in the same run, interleaved, warm page cache. Target: labelling <= 3x the floor. The pairs/s runs
 label ``--copies`` hard-linked copies of the sequence (more pairs without more simulation).
+--workers-scaling times the whole `run_flow` (planning, pool start, labelling, manifest) on >= ``--pairs``
+pairs (hard-linked copies of a 21-frame synthetic sequence) with 1 and 2 workers, alternating, and prints
+the medians, their ratio (target >= 1.6x) and the load average (the ratio needs two idle cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import tempfile
 import time
@@ -27,6 +32,7 @@ from dft_data.flow.labels import DEFAULT_BOX_MARGIN, FlowLabels
 from dft_data.flow.pipeline import (
     FlowConfig,
     PairJob,
+    flow_job,
     flow_npz_arrays,
     job_labels,
     label_pair,
@@ -37,7 +43,6 @@ from dft_data.geometry import grow_boxes, points_in_boxes, points_to_box_local
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import read_velodyne
-from dft_data.synth import SynthConfig, synthesize
 
 KITTI_OBJECT = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_object_samples"
 
@@ -100,10 +105,43 @@ def bench_speed(root: TrackingRoot, seq: str, repeats: int, copies: int, tmp: Pa
     for workers in (1, 2):
         out = tmp / f"run_w{workers}"
         t0 = time.perf_counter()
-        run_flow(root, out, seqs, FlowConfig(), workers=workers, progress=False)
+        run_flow(root, out, FlowConfig(), sequences=seqs, workers=workers)
         rates[workers] = n_pairs / (time.perf_counter() - t0)
         print(f"dft flow, {workers} worker(s): {rates[workers]:.1f} pairs/s (end to end, pool start in)")
     print(f"2 workers / 1 worker: {rates[2] / rates[1]:.2f}x")
+
+
+def _cpu_with_children() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp: Path) -> None:
+    """Wall time of `run_flow` on >= ``pairs`` pairs with 1 and 2 workers, and the speed-up."""
+    per_seq = root.num_frames(seq) - 1
+    seqs = _copies(root, seq, math.ceil(pairs / per_seq))
+    n_pairs = per_seq * len(seqs)
+    t0 = time.perf_counter()
+    flow_job(root, tmp / "plan", FlowConfig(), seqs)
+    plan_s = time.perf_counter() - t0
+    run_flow(root, tmp / "warm", FlowConfig(), sequences=seqs[:1])  # numba cache and page cache warm
+    wall: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[float]] = {1: [], 2: []}
+    for r in range(repeats):
+        for workers in (1, 2):
+            out = tmp / f"scaling_w{workers}_{r}"
+            t0, c0 = time.perf_counter(), _cpu_with_children()
+            run_flow(root, out, FlowConfig(), sequences=seqs, workers=workers)
+            wall[workers].append(time.perf_counter() - t0)
+            cpu[workers].append(_cpu_with_children() - c0)
+    one, two = float(np.median(wall[1])), float(np.median(wall[2]))
+    print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s")
+    print(f"run_flow 1 worker: {one:.2f} s, 2 workers: {two:.2f} s (median of {repeats}); "
+          f"2 workers / 1 worker: {one / two:.2f}x (target >= 1.6x)")
+    print(f"CPU s (this process + its workers, start-up included): 1 worker {np.median(cpu[1]):.2f}, "
+          f"2 workers {np.median(cpu[2]):.2f}")
+    print("load average (1, 5, 15 min) after the runs: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+          + f" on {os.cpu_count()} cores")
 
 
 def _truth_ids(root: TrackingRoot, seq: str, job: PairJob) -> np.ndarray:
@@ -125,7 +163,8 @@ def margin_study(root: TrackingRoot, seq: str) -> None:
                 pts = read_velodyne(job.scan_path)
                 tid = _truth_ids(root, seq, job)
                 if mode == "all":
-                    idx = points_in_boxes(pts, job.boxes_tm1, margin)
+                    b = job.boxes_tm1
+                    idx = points_in_boxes(pts, np.hstack([b[:, :3], b[:, 3:6] + 2 * margin, b[:, 6:]]))
                 else:
                     idx = points_in_boxes(pts, grow_boxes(job.boxes_tm1, margin))
                 got = np.where(idx >= 0, job.track_ids_tm1[np.maximum(idx, 0)], -1)
@@ -174,6 +213,9 @@ def margin_study(root: TrackingRoot, seq: str) -> None:
 
 
 def main() -> None:
+    # here, not at the top: spawned pool workers re-import this script, and need no simulator
+    from dft_data.synth import SynthConfig, synthesize
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, help="a tracking root with scans (default: synthesise one)")
     ap.add_argument("--seq", default="0000")
@@ -182,13 +224,20 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--copies", type=int, default=4, help="synthetic root: sequences for pairs/s")
     ap.add_argument("--margin-study", action="store_true", help="the box-margin measurement instead")
+    ap.add_argument("--workers-scaling", action="store_true", help="1 vs 2 workers on --pairs pairs instead")
+    ap.add_argument("--pairs", type=int, default=400, help="--workers-scaling: at least this many pairs")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = args.root
+        frames = 21 if args.workers_scaling else args.frames
         if path is None:
-            path = synthesize(Path(tmp) / "root", SynthConfig(n_seqs=1, n_frames=args.frames), seed=args.seed)
+            path = synthesize(Path(tmp) / "root", SynthConfig(n_seqs=1, n_frames=frames), seed=args.seed)
         root = TrackingRoot(path)
-        if args.margin_study:
+        if args.workers_scaling:
+            if args.root is not None:
+                ap.error("--workers-scaling links copies of a sequence: use the synthetic root (no --root)")
+            workers_scaling(root, args.seq, args.pairs, args.repeats, Path(tmp))
+        elif args.margin_study:
             margin_study(root, args.seq)
         else:
             copies = 1 if args.root is not None else args.copies  # never link files into a user's root

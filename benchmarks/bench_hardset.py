@@ -70,19 +70,19 @@ def main() -> None:
         scans = sum(len(root.scan_frames(s)) for s in seqs)
         points = sum(root.velodyne_path(s, f).stat().st_size // 16 for s in seqs for f in root.scan_frames(s))
         cfg = HardsetConfig()
-        # Page cache, numba caches and the forkserver warm before timing.
+        # Page cache and numba caches warm before timing.
         io_floor(root, seqs, tmp / "warm")
-        make_hardset(root_path, tmp / "warm_hs", seqs, cfg, seed=0, progress=False)
+        make_hardset(root, tmp / "warm_hs", cfg, sequences=seqs, seed=0)
         runs: dict[str, list[tuple[float, float]]] = {"floor": [], "hard": [], "multi": []}
         for r in range(args.repeats):
             outs = {"floor": tmp / f"floor{r}", "hard": tmp / f"hs{r}", "multi": tmp / f"hsw{r}"}
             runs["floor"].append(timed(lambda o=outs["floor"]: io_floor(root, seqs, o)))
             runs["hard"].append(
-                timed(lambda o=outs["hard"]: make_hardset(root_path, o, seqs, cfg, seed=0, progress=False))
+                timed(lambda o=outs["hard"]: make_hardset(root, o, cfg, sequences=seqs, seed=0))
             )
             if args.workers > 1:
                 runs["multi"].append(timed(lambda o=outs["multi"]: make_hardset(
-                    root_path, o, seqs, cfg, seed=0, workers=args.workers, progress=False)))
+                    root, o, cfg, sequences=seqs, seed=0, workers=args.workers)))
             if args.discard:
                 for o in outs.values():
                     shutil.rmtree(o, ignore_errors=True)

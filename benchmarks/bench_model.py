@@ -19,6 +19,7 @@ import torch
 from dft_bench.model.api import ModelRunner, load_bundled_model, load_model
 from dft_bench.model.data import RootPairs
 from dft_bench.model.evaluate import AP_IOU, AP_IOU_LOOSE, evaluate_pairs
+from dft_bench.trackers import IcpFlow
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import resolve_sequences
 
@@ -65,7 +66,7 @@ def main() -> None:
     for name, runner in runs:
         pairs = RootPairs(root, seqs, runner.cfg)
         step = max(1, -(-len(pairs) // args.max_pairs)) if args.max_pairs else 1
-        s = evaluate_pairs(runner, pairs, range(0, len(pairs), step))
+        s = evaluate_pairs(runner, pairs, range(0, len(pairs), step), icp=IcpFlow())
         ap_ = [100.0 * s.ap[c] for c in ("Car", "Pedestrian", "Cyclist")]
         loose = " / ".join(f"{100.0 * s.ap_loose[c]:.1f}" for c in ("Car", "Pedestrian", "Cyclist"))
         print(

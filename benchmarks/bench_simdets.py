@@ -4,7 +4,8 @@ sequences of real PointRCNN detections in ../shared/data for each seed, and ``co
 AssA for every seed, their mean and spread (max - min), and PASS / FAIL against the targets
 (|delta| <= 2 points for car, <= 4 for pedestrian, every seed).
 
-    .venv/bin/python benchmarks/bench_simdets.py [--data ../shared/data] [--seeds 0,1,2] [--fit] [--out DIR]
+    .venv/bin/python benchmarks/bench_simdets.py [--data ../shared/data] [--seeds 0,1,2] [--fit | --model M]
+        [--out DIR]
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dft_bench.detections import bundled_model, fit_model, write_simulated_detections
-from dft_bench.detections.compare import EVAL_CLASSES, METRICS, compare
+from dft_bench.detections import bundled_model, fit_model, load_model, write_simulated_detections
+from dft_bench.simdets_compare import EVAL_CLASSES, METRICS, compare
 from dft_data.kitti import TrackingRoot
 
 SEQS = ("0001", "0006", "0008", "0010", "0012")
@@ -29,12 +30,15 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--fit", action="store_true", help="fit the model on the five sequences first")
+    ap.add_argument("--model", type=Path, default=None, help="a model JSON instead of the bundled one")
     ap.add_argument("--out", type=Path, default=None, help="keep the reports here (default: a temp dir)")
     args = ap.parse_args()
     root = TrackingRoot(args.data / "kitti_tracking")
     real = args.data / "detections" / "pointrcnn"
     seeds = [int(s) for s in args.seeds.split(",")]
-    model = fit_model(root, real, SEQS) if args.fit else bundled_model()
+    model = load_model(args.model) if args.model else bundled_model()
+    if args.fit:
+        model = fit_model(root, real, SEQS)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         deltas: dict[str, dict[str, list[float]]] = {c: {k: [] for k in METRICS} for c in EVAL_CLASSES}
@@ -47,7 +51,8 @@ def main() -> None:
             for c in EVAL_CLASSES:
                 for k in METRICS:
                     deltas[c][k].append(report["tracking"]["delta"][c][k])
-        print(f"model: {'fitted now' if args.fit else 'bundled'}; sequences {' '.join(SEQS)}; seeds {seeds}")
+        name = "fitted now" if args.fit else (str(args.model) if args.model else "bundled")
+        print(f"model: {name}; sequences {' '.join(SEQS)}; seeds {seeds}")
         print(
             f"{'class':<11}{'metric':<6}{'real':>7}  {'sim - real per seed':<26}"
             f"{'mean':>7}{'spread':>8}  target"

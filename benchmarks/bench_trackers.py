@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
+from dft_bench.records import Detections, FrameInput, GroundTruth
 from dft_bench.trackers import AB3DMOT, DetFlowTrackTracker, IcpFlow, OracleFlow, TranslationTracker
-from dft_bench.trackers.common import Detections, FrameInput, GroundTruth
 from dft_data.geometry import SE3, rot_z, wrap_angle
 
 SIZES = {"Car": (4.0, 1.7, 1.5), "Pedestrian": (0.8, 0.6, 1.7), "Cyclist": (1.8, 0.6, 1.7)}

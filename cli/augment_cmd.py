@@ -10,13 +10,17 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from dft_cli.common import console, input_errors
 from dft_cli.options import (
+    OverwriteOption,
+    SchedulerOption,
     SeqmapOption,
     SeqsOption,
     SplitOption,
+    WorkersOption,
     choose_sequences,
     refuse_inside_inputs,
     sequences_given,
 )
+from dft_cli.progress import job_progress
 
 from dft_data.errors import DftInputError
 
@@ -99,13 +103,18 @@ def augment(
     flip: Annotated[bool, typer.Option(help="Global random flip along x.")] = True,
     rotation: Annotated[bool, typer.Option(help="Global random rotation about z.")] = True,
     scaling: Annotated[bool, typer.Option(help="Global random scaling.")] = True,
-    workers: Annotated[int, typer.Option(min=1, help="Processes writing samples.")] = 1,
+    workers: WorkersOption = 1,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Paired-frame augmented samples: GT objects pasted into both frames with exact flow, then global
-    flip / rotation / scaling (resumable; same bytes on any number of workers). Pairs are drawn from the
-    chosen sequences; without --split / --seqs / --seqmap: every sequence of ROOT."""
-    from dft_data.augment.run import run_augment
+    flip / rotation / scaling (same bytes on any number of workers or a Dask cluster). Pairs are drawn from
+    the chosen sequences; without --split / --seqs / --seqmap: every sequence of ROOT. A rerun with the
+    same options resumes; other options are refused unless --overwrite."""
+    from dft_data.augment.run import AugmentRun, run_augment
+    from dft_data.gtdb import GTDatabase
+    from dft_data.kitti.root import TrackingRoot
 
     with input_errors():
         cfg = _config(config, placement, motion, occlusion, flip, rotation, scaling)
@@ -113,31 +122,25 @@ def augment(
         refuse_inside_inputs(out, inputs, "OUT")
         if preview is not None:
             refuse_inside_inputs(preview, inputs, "--preview")
+        tr = TrackingRoot(root)
         sequences = None
         if sequences_given(split, seqs, seqmap):
-            sequences = choose_sequences(root, split, seqs, seqmap)
+            sequences = tuple(choose_sequences(tr, split, seqs, seqmap))
+        db = GTDatabase.open(gtdb_dir)
+        run = AugmentRun(pairs=pairs, seed=seed, augment=cfg, flow_dir=flow_dir, sequences=sequences,
+                         preview=preview, n_preview=preview_count)
         try:
-            manifest = run_augment(
-                root,
-                gtdb_dir,
-                out,
-                pairs,
-                seed,
-                cfg,
-                flow_dir=flow_dir,
-                sequences=sequences,
-                workers=workers,
-                preview=preview,
-                n_preview=preview_count,
-                progress=progress,
-            )
+            with job_progress("augment", progress) as bar:
+                result = run_augment(tr, db, out, run, workers=workers, scheduler=scheduler,
+                                     overwrite=overwrite, progress=bar)
         except ValueError as e:
             if isinstance(e, DftInputError):
                 raise
             raise DftInputError(gtdb_dir, str(e)) from None
-    c = manifest["counts"]
+    c = result.manifest["counts"]
     console.print(
-        f"{c['written']} pairs written to {out} ({c['skipped']} already there), {c['pasted']} objects pasted"
+        f"{result.ran} pairs written to {out} ({result.skipped} already there); {c['pairs']} pairs with "
+        f"{c['pasted']} pasted objects in all"
         + (f"; previews in {preview}" if preview is not None else "")
     )
 

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from dft_cli.common import console, err_console, input_errors
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
+from dft_cli.progress import phase_progress
 
 from dft_bench.constants import DEFAULT_METRICS, SIMS
 from dft_data.errors import DftInputError
@@ -83,8 +84,10 @@ def eval_command(
     The sequences scored are TrackEval's: --seqs, --seqmap or --split when given, else the root's
     evaluate_tracking.seqmap.training (TrackEval's default), else the labelled sequences that have result
     files. A scored sequence without a result file is an error unless --allow-missing."""
+    from dft_cli.eval_tables import print_summary, print_warnings
+
     from dft_bench.eval.config import EvalConfig
-    from dft_bench.eval.report import print_summary, print_warnings, write_reports, write_summary_json
+    from dft_bench.eval.report import write_reports, write_summary_json
     from dft_bench.eval.runner import evaluate
 
     with input_errors():
@@ -109,8 +112,9 @@ def eval_command(
             labelled = [s for s in root.sequences() if root.has_labels(s)]
             sequences = choose_sequences(root, split, seqs, seqmap, available=labelled)
         chosen = list(_names(trackers)) if trackers else None
-        result = evaluate(gt_root, trackers_dir, sequences, trackers=chosen, config=cfg, progress=progress,
-                          allow_missing=allow_missing)
+        with phase_progress(progress) as bar:
+            result = evaluate(gt_root, trackers_dir, sequences, trackers=chosen, config=cfg, progress=bar,
+                              allow_missing=allow_missing)
         if json_file is not None:
             write_summary_json(result, json_file)
         if out is not None:

@@ -9,13 +9,17 @@ import pandas as pd
 import typer
 from dft_cli.common import console, input_errors
 from dft_cli.options import (
+    OverwriteOption,
+    SchedulerOption,
     SeqmapOption,
     SeqsOption,
     SplitOption,
+    WorkersOption,
     choose_sequences,
     refuse_inside_inputs,
     sequences_given,
 )
+from dft_cli.progress import job_progress
 from rich.table import Table
 
 from dft_data.errors import DftInputError
@@ -49,7 +53,7 @@ def flow(
     method: Annotated[
         str, typer.Option(help="transformation (the paper's) or translation (PointTrackNet's).")
     ] = "transformation",
-    workers: Annotated[int, typer.Option(min=1, help="Processes labelling pairs.")] = 1,
+    workers: WorkersOption = 1,
     classes: Annotated[
         str | None, typer.Option(help="Types labelled, e.g. 'Car,Pedestrian' (default: all but DontCare).")
     ] = None,
@@ -60,9 +64,8 @@ def flow(
     ground_clearance: Annotated[
         float, typer.Option(help="Points lower than this (m) above a box's bottom get valid False (0: off).")
     ] = 0.0,
-    scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler tcp://HOST:PORT: run the pairs on that cluster.")
-    ] = None,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Scene-flow labels of every frame pair from the tracklets (resumable; same bytes on any workers).
@@ -77,8 +80,9 @@ def flow(
         refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         tr = TrackingRoot(root)
         sequences = choose_sequences(tr, split, seqs, seqmap)
-        manifest = run_flow(tr, out, sequences, config, workers=workers, scheduler=scheduler,
-                            progress=progress)
+        with job_progress("flow", progress) as bar:
+            manifest = run_flow(tr, out, config, sequences=sequences, workers=workers, scheduler=scheduler,
+                                overwrite=overwrite, progress=bar)
     table = Table(title=f"flow labels {out} ({config.method}, margin {config.box_margin} m, stride {stride})")
     columns = ("seq", "ego motion", "pairs", "skipped", "points", "valid %", "object pts", "object valid %")
     for c in columns:
@@ -148,7 +152,8 @@ def flow_check(
         tr = TrackingRoot(root)
         chosen = sequences_given(split, seqs, seqmap)
         sequences = choose_sequences(tr, split, seqs, seqmap) if chosen else None
-        result = check_flow(tr, flow_dirs, compare=compare, sequences=sequences, progress=progress)
+        with job_progress("flow-check", progress) as bar:
+            result = check_flow(tr, flow_dirs, compare=compare, sequences=sequences, progress=bar)
         paths = _write_check(result, out) if out is not None else []
         if plots is not None:
             paths += _plot_first_pairs(tr, flow_dirs[0], plots, plot_pairs)

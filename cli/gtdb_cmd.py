@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 from dft_cli.common import console, input_errors
-from dft_cli.options import refuse_inside_inputs
+from dft_cli.options import OverwriteOption, SchedulerOption, WorkersOption, refuse_inside_inputs
+from dft_cli.progress import job_progress
 from rich.table import Table
 
 from dft_data.errors import DftInputError
@@ -40,16 +41,26 @@ def gtdb(
     source: Annotated[
         str, typer.Option(help="object (KITTI object dataset) or tracking (sequences).")
     ] = "object",
+    workers: WorkersOption = 1,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
-    """Cut every labelled object (box-local points, label, box, KITTI difficulty) into a GT database."""
+    """Cut every labelled object (box-local points, label, box, KITTI difficulty) into a GT database.
+
+    A rerun on the same root resumes (a finished database is kept); another root or source is refused
+    unless --overwrite."""
     from dft_data.gtdb import SOURCES, build_gtdb
+    from dft_data.kitti.root import ObjectRoot, TrackingRoot
 
     with input_errors():
         if source not in SOURCES:
             raise DftInputError("--source", f"must be one of {', '.join(SOURCES)}, got {source!r}")
         refuse_inside_inputs(out, {"ROOT": root}, "OUT")
-        db = build_gtdb(root, out, source, progress=progress)  # type: ignore[arg-type]
+        opened = TrackingRoot(root) if source == "tracking" else ObjectRoot(root)
+        with job_progress(f"gtdb {source}", progress) as bar:
+            db = build_gtdb(opened, out, workers=workers, scheduler=scheduler, overwrite=overwrite,
+                            progress=bar)
     _summary(db, out)
 
 

@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 from dft_cli.common import console, input_errors
-from dft_cli.options import SeqmapOption, SeqsOption, SplitOption, choose_sequences, refuse_inside_inputs
+from dft_cli.options import (
+    OverwriteOption,
+    SchedulerOption,
+    SeqmapOption,
+    SeqsOption,
+    SplitOption,
+    WorkersOption,
+    choose_sequences,
+    refuse_inside_inputs,
+)
+from dft_cli.progress import job_progress
 from rich.table import Table
 
 from dft_data.errors import DftInputError
@@ -39,7 +49,9 @@ def hardset(
         str | None, typer.Option(help="Types to perturb, e.g. 'Car,Pedestrian' (default: all but DontCare).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
-    workers: Annotated[int, typer.Option(min=1, help="Processes rewriting the scans.")] = 1,
+    workers: WorkersOption = 1,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Perturb every target of every frame, move its points with it and write a KITTI tracking root.
@@ -68,7 +80,9 @@ def hardset(
         refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         tr = TrackingRoot(root)
         sequences = choose_sequences(tr, split, seqs, seqmap)
-        manifest = make_hardset(root, out, sequences, config, seed=seed, workers=workers, progress=progress)
+        with job_progress("moving points", progress) as bar:
+            manifest = make_hardset(tr, out, config, sequences=sequences, seed=seed, workers=workers,
+                                    scheduler=scheduler, overwrite=overwrite, progress=bar)
     table = Table(title=f"hard set {out} ({dist}, seed {seed})")
     cols = ("frames", "targets", "redraws", "reduced", "unmoved", "scans", "points_removed")
     table.add_column("seq")

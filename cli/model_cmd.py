@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
+from dft_cli.progress import TrainBar
 
 from dft_data.errors import DftInputError
 
@@ -34,7 +35,9 @@ def train_cmd(
 
         cfg = read_config(config)
         source = source_from_config(cfg, config.resolve().parent)
-        result = train(cfg, out, source, progress=progress, stop_after=stop_after or None)
+        with TrainBar(progress) as bar:
+            result = train(cfg, out, source, progress=bar.progress, stop_after=stop_after or None,
+                           on_step=bar.on_step)
         last = result.history[-1] if len(result.history) else None
         summary = (
             ""
@@ -62,6 +65,7 @@ def model_eval_cmd(
         from dft_bench.model.data import RootPairs
         from dft_bench.model.evaluate import evaluate_pairs
         from dft_bench.model.train import validation_sequences
+        from dft_bench.trackers import IcpFlow
         from dft_data.atomic import write_json
         from dft_data.kitti.root import TrackingRoot
 
@@ -82,7 +86,7 @@ def model_eval_cmd(
         chosen_pairs = range(0, len(pairs), step)
         with progress_bar() as bar:
             task = bar.add_task("evaluate", total=len(chosen_pairs))
-            scores = evaluate_pairs(runner, pairs, chosen_pairs, icp=icp,
+            scores = evaluate_pairs(runner, pairs, chosen_pairs, icp=IcpFlow() if icp else None,
                                     progress=lambda done, _: bar.update(task, completed=done))
         result = {"root": str(root), "sequences": chosen, **scores.to_dict()}
         if json_out is not None:

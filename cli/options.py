@@ -75,3 +75,18 @@ def refuse_inside_inputs(out: Path, inputs: Mapping[str, Path | None], option: s
         if path is not None and is_within(out, path):
             raise DftInputError(option, f"{out} is inside the input {name} ({path}); "
                                 "choose a folder outside the inputs")
+
+
+#: The batch commands' shared options (every command on :mod:`dft_data.jobs`).
+WorkersOption = Annotated[int, typer.Option(
+    "--workers", min=1, help="Local processes running the units (a pool starts only when the job is big "
+    "enough to gain from it; the files do not depend on it).",
+)]
+SchedulerOption = Annotated[str | None, typer.Option(
+    "--scheduler", help="Dask scheduler tcp://HOST:PORT: run the units on that cluster instead (inputs "
+    "and OUT on storage its workers share; same bytes as a local run).",
+)]
+OverwriteOption = Annotated[bool, typer.Option(
+    "--overwrite", help="Replace an OUT written with other options (default: same options resume, "
+    "other options are refused).",
+)]

@@ -13,13 +13,17 @@ import click
 import typer
 from dft_cli.common import console, input_errors, progress_bar
 from dft_cli.options import (
+    OverwriteOption,
+    SchedulerOption,
     SeqmapOption,
     SeqsOption,
+    WorkersOption,
     choose_sequences,
     refuse_inside_inputs,
     sequences_given,
     split_option,
 )
+from dft_cli.progress import job_progress
 from typer.core import TyperGroup
 
 from dft_data.errors import DftInputError
@@ -99,10 +103,14 @@ def simulate(
     seqs: SeqsOption = None,
     seqmap: SeqmapOption = None,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
+    workers: WorkersOption = 1,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     progress: ProgressOpt = True,
 ) -> None:
     """Simulate detections from the ground truth with a fitted detector model (the default command; the
-    bundled PointRCNN model unless --model)."""
+    bundled PointRCNN model unless --model). A rerun with the same options resumes; other options (seed,
+    model, sequences) are refused unless --overwrite."""
     from dft_bench.detections import bundled_model, load_model, write_simulated_detections
     from dft_data.kitti.root import TrackingRoot
 
@@ -111,8 +119,9 @@ def simulate(
         sequences = _sequences(tr, split, seqs, seqmap)
         refuse_inside_inputs(out, {"ROOT": root}, "OUT")
         m = load_model(model) if model is not None else bundled_model()
-        with _bar(progress, "simulating", sum(tr.num_frames(s) for s in sequences)) as advance:
-            paths = write_simulated_detections(tr, out, sequences, m, seed, advance=advance)
+        with job_progress("simulating sequences", progress) as bar:
+            paths = write_simulated_detections(tr, out, sequences, m, seed, workers=workers,
+                                               scheduler=scheduler, overwrite=overwrite, progress=bar)
     console.print(f"simulated detections of {len(paths)} sequences -> {out}", soft_wrap=True)
 
 
@@ -159,7 +168,7 @@ def compare(
 ) -> None:
     """Realism report: detection statistics side by side and the ab3dmot HOTA / DetA / AssA gap (TrackEval
     2D) of simulated against real detections (sequences: those both folders hold)."""
-    from dft_bench.detections.compare import compare as compare_detections
+    from dft_bench.simdets_compare import compare as compare_detections
     from dft_data.kitti.root import TrackingRoot
 
     with input_errors():

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 from dft_cli.common import console, input_errors
-from dft_cli.options import SeqsOption
+from dft_cli.options import OverwriteOption, SchedulerOption, SeqsOption, WorkersOption
+from dft_cli.progress import job_progress
 
 from dft_data import synth_defaults as D
 from dft_data.errors import DftInputError
@@ -40,20 +41,24 @@ def synth(
     first_seq: Annotated[
         int | None, typer.Option(min=0, help="Number of the first sequence (e.g. 16 -> 0016..; default 0).")
     ] = None,
-    workers: Annotated[int, typer.Option(min=1, help="Processes (one a sequence).")] = 1,
+    workers: WorkersOption = 1,
+    scheduler: SchedulerOption = None,
+    overwrite: OverwriteOption = False,
     azimuth_step: Annotated[
         float, typer.Option(help="Lidar azimuth step in deg (HDL-64E at 10 Hz: 0.17).")
     ] = D.AZIMUTH_STEP_DEG,
     moving_cars: Annotated[
-        int, typer.Option(min=0, help="Moving cars a sequence.")
+        int | None, typer.Option(min=0, help="Moving cars a sequence (default: drawn per sequence).")
     ] = D.N_MOVING_CARS,
     parked_cars: Annotated[
-        int, typer.Option(min=0, help="Parked cars and vans a sequence.")
+        int | None, typer.Option(min=0, help="Parked cars and vans a sequence (default: drawn).")
     ] = D.N_PARKED_CARS,
     pedestrians: Annotated[
-        int, typer.Option(min=0, help="Pedestrians a sequence.")
+        int | None, typer.Option(min=0, help="Pedestrians a sequence (default: drawn).")
     ] = D.N_PEDESTRIANS,
-    cyclists: Annotated[int, typer.Option(min=0, help="Cyclists a sequence.")] = D.N_CYCLISTS,
+    cyclists: Annotated[
+        int | None, typer.Option(min=0, help="Cyclists a sequence (default: drawn).")
+    ] = D.N_CYCLISTS,
     range_noise: Annotated[float, typer.Option(help="Range noise sigma (m).")] = D.RANGE_NOISE_M,
     dropout: Annotated[float, typer.Option(help="Base share of rays without return.")] = D.DROPOUT,
     from_labels: Annotated[
@@ -67,10 +72,13 @@ def synth(
     Sequences: --num-seqs N from --first-seq K (0000.. by default), or --seqs naming consecutive ones
     (16,17 -> 0016, 0017). With --from-labels, --seqs picks the label files to replay (default: all).
 
+    A rerun with the same options resumes (finished sequences and frames are kept); other options are
+    refused unless --overwrite.
+
     Example: dft synth /tmp/synth --num-seqs 2 --frames 30 --seed 7
     """
     from dft_data.synth import SynthConfig, synthesize
-    from dft_data.synth.replay import replay_labels
+    from dft_data.synth.writer import replay_labels
 
     with input_errors():
         replay_seqs = None
@@ -101,20 +109,14 @@ def synth(
             )
         except ValueError as e:
             raise DftInputError("options", str(e)) from None
-        if from_labels is not None:
-            root = replay_labels(
-                out,
-                from_labels,
-                config,
-                seed,
-                max_seqs=num_seqs,
-                max_frames=frames,
-                workers=workers,
-                show_progress=progress,
-                sequences=replay_seqs,
-            )
-        else:
-            root = synthesize(out, config, seed, workers=workers, show_progress=progress)
+        with job_progress("synth sequences", progress) as bar:
+            if from_labels is not None:
+                root = replay_labels(out, from_labels, config, seed, max_seqs=num_seqs, max_frames=frames,
+                                     sequences=replay_seqs, workers=workers, scheduler=scheduler,
+                                     overwrite=overwrite, progress=bar)
+            else:
+                root = synthesize(out, config, seed, workers=workers, scheduler=scheduler,
+                                  overwrite=overwrite, progress=bar)
         console.print(f"wrote {root}")
 
 

@@ -25,7 +25,6 @@ a synthetic root made with the same options and seed, and the hard sets resume.
 from __future__ import annotations
 
 import importlib.util
-import json
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -49,13 +48,15 @@ from dft_bench.eval.bootstrap import (
     unit_counts,
 )
 from dft_bench.eval.runner import evaluate_units
-from dft_bench.trackers.flow_sources import FlowSource, ModelFlow
+from dft_bench.records import FlowSource
+from dft_bench.trackers.flow_sources import ModelFlow
 from dft_bench.trackers.runner import RunSummary, parse_tracker_key, run_tracker
 from dft_data.atomic import is_within, write_json, write_text
 from dft_data.errors import DftInputError
 from dft_data.hardset import HardsetConfig, make_hardset
 from dft_data.kitti import TrackingRoot, lidar_boxes_to_labels, resolve_sequences, write_tracking_labels
 from dft_data.synth import SynthConfig, synthesize
+from dft_data.synth.writer import finished_root
 
 DATASETS = ("val", "hard", "hard_gaussian")
 #: The hard sets' seeds are ``--seed`` plus these.
@@ -70,7 +71,9 @@ BOOTSTRAP_STREAM = 0xB007
 
 
 def _default_synth() -> SynthConfig:
-    return SynthConfig(n_seqs=4, n_frames=25, first_seq=16, azimuth_step_deg=0.35)
+    # ten sequences: KITTI-like counts vary a lot between sequences, and ten make the bootstrap's units
+    # sequences (BootstrapConfig.min_sequences); 180 frames with about 5 objects a frame
+    return SynthConfig(n_seqs=10, n_frames=18, first_seq=16, azimuth_step_deg=0.35)
 
 
 def _gaussian_hardset() -> HardsetConfig:
@@ -139,13 +142,7 @@ class BenchResult:
 
 def _synth_root(out: Path, cfg: SynthConfig, seed: int) -> Path:
     """The synthetic val root, reused when a complete one with the same options and seed is there."""
-    manifest = out / "manifest.json"
-    if manifest.is_file():
-        m = json.loads(manifest.read_text())
-        same = m.get("seed") == seed and m.get("options") == json.loads(json.dumps(cfg.to_dict()))
-        if same and set(m.get("sequences", {})) == set(cfg.sequence_names()):
-            return out
-    return synthesize(out, cfg, seed)
+    return out if finished_root(out, cfg, seed) else synthesize(out, cfg, seed)
 
 
 def _check_out(out: Path, inputs: list[Path]) -> None:
@@ -298,8 +295,8 @@ def run_bench(
     roots = {"val": TrackingRoot(val_root)}
     for name, hcfg in cfg.hard_configs().items():
         log(f"hard set {name} ({hcfg.dist}) of {', '.join(val_seqs)}")
-        make_hardset(val_root, out / "data" / name, val_seqs, hcfg, seed + HARD_SEED_OFFSETS[name],
-                     progress=False)
+        make_hardset(roots["val"], out / "data" / name, hcfg, sequences=val_seqs,
+                     seed=seed + HARD_SEED_OFFSETS[name])
         roots[name] = TrackingRoot(out / "data" / name)
     no_scans = [s for s in val_seqs if not roots["val"].has_scans(s)]
 

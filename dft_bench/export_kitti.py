@@ -143,7 +143,7 @@ def _image_boxes(path: Path, df: pd.DataFrame, lines: NDArray[np.int64], source:
         if bad.any():
             msg = "non-positive 3D box dimension (h w l); cannot re-project the 2D box"
             raise DftInputError(path, msg, int(lines[int(np.argmax(bad))]))
-        cam = source.calib.cam_SE3_lidar
+        cam = source.calib.cam_from_lidar
         boxes = camera_to_lidar_boxes(df[["x", "y", "z"]].to_numpy(), hwl, df["ry"].to_numpy(), cam)
         xyxy, _, _ = project_boxes(boxes, cam, source.calib.P2, (w, h))
         return xyxy

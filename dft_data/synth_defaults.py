@@ -3,10 +3,11 @@ them, and the command line shows them in ``dft synth --help`` without importing 
 
 N_SEQS = 2
 N_FRAMES = 30
-N_MOVING_CARS = 4
-N_PARKED_CARS = 2
-N_PEDESTRIANS = 6
-N_CYCLISTS = 4
+# Actor counts per sequence: None draws them per sequence (dft_data.synth.counts), a number is exact.
+N_MOVING_CARS = None
+N_PARKED_CARS = None
+N_PEDESTRIANS = None
+N_CYCLISTS = None
 N_TURNING_CARS = 1
 AZIMUTH_STEP_DEG = 0.17
 RANGE_NOISE_M = 0.02

@@ -5,11 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
-KITTI_TRACKING = SHARED_DATA / "kitti_tracking"
-KITTI_OBJECT = SHARED_DATA / "kitti_object_samples"
+from helpers import KITTI_OBJECT, KITTI_TRACKING, SHARED_DATA
 
 
 @pytest.fixture(scope="session")

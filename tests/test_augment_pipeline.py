@@ -3,13 +3,15 @@ workers, resumption, labels from a `dft flow` folder, real track motion, preview
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import typer
 from dft_cli import augment_cmd, gtdb_cmd
-from test_augment_steps import assert_pair_invariants
+from helpers import assert_pair_invariants
 from typer.testing import CliRunner
 
 from dft_data.augment import (
@@ -20,10 +22,13 @@ from dft_data.augment import (
     RandomFlip,
     RandomRotation,
 )
-from dft_data.augment.run import choose_pairs, root_pairs, run_augment
+from dft_data.augment import run as run_module
+from dft_data.augment.run import AugmentRun, choose_pairs, root_pairs, run_augment
+from dft_data.errors import DftInputError
 from dft_data.flow.pairs import load_pair
 from dft_data.flow.pipeline import FlowConfig, run_flow
 from dft_data.gtdb import GTDatabase, build_gtdb
+from dft_data.jobs import JobResult
 from dft_data.kitti.root import TrackingRoot
 from dft_data.synth import SynthConfig, synthesize
 
@@ -40,49 +45,105 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("augworld")
-    root = synthesize(base / "root", SynthConfig(n_seqs=1, n_frames=4, first_seq=1), seed=1)
-    build_gtdb(root, base / "gtdb", "tracking", progress=False)
+    # fixed actor counts: the database needs objects of every class for the sampler to paste
+    counts = {"n_moving_cars": 4, "n_parked_cars": 2, "n_pedestrians": 6, "n_cyclists": 4}
+    root = synthesize(base / "root", SynthConfig(n_seqs=1, n_frames=4, first_seq=1, **counts), seed=1)
+    build_gtdb(TrackingRoot(root), base / "gtdb")
     return root, base / "gtdb"
 
 
-def test_every_written_pair_is_consistent(world: tuple[Path, Path], tmp_path: Path) -> None:
+def _augment(world: tuple[Path, Path], out: Path, pairs: int, seed: int, **kw: Any) -> JobResult:
     root, db = world
-    m = run_augment(root, db, tmp_path / "out", 3, seed=4, config=CONFIG, progress=False)
-    assert m["complete"] and m["counts"]["written"] == 3 and m["counts"]["pasted"] > 0
+    run = AugmentRun(pairs=pairs, seed=seed, augment=CONFIG, flow_dir=kw.pop("flow_dir", None))
+    return run_augment(TrackingRoot(root), GTDatabase.open(db), out, run, **kw)
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+
+
+def test_every_written_pair_is_consistent(world: tuple[Path, Path], tmp_path: Path) -> None:
+    root, _ = world
+    result = _augment(world, tmp_path / "out", 3, 4)
+    m = result.manifest
+    assert m["complete"] and result.ran == 3 and m["counts"]["pairs"] == 3 and m["counts"]["pasted"] > 0
     ds = AugmentedDataset(tmp_path / "out")
     assert len(ds) == 3
     for k in range(3):
         pair = ds[k]
         assert_pair_invariants(pair)
         s = m["samples"][k]
+        assert m["units"][f"{k:06d}"]["record"]["boxes1"] == len(pair.boxes1)
         source = load_pair(root, s["seq"], s["frame_tm1"])
         assert len(pair.boxes1) > len(source.boxes1)
         assert pair.points1.dtype == np.float32 and pair.flow.shape == (len(pair.points1), 3)
 
 
-def test_same_bytes_any_workers_and_resume(world: tuple[Path, Path], tmp_path: Path) -> None:
-    root, db = world
-    run_augment(root, db, tmp_path / "a", 2, seed=9, config=CONFIG, progress=False)
-    run_augment(root, db, tmp_path / "b", 2, seed=9, config=CONFIG, workers=2, progress=False)
-    for k in range(2):
-        name = f"{k:06d}.npz"
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
-    before = (tmp_path / "a" / "000000.npz").stat().st_mtime_ns
-    again = run_augment(root, db, tmp_path / "a", 2, seed=9, config=CONFIG, progress=False)
-    assert again["counts"]["skipped"] == 2 and again["counts"]["written"] == 0
-    assert (tmp_path / "a" / "000000.npz").stat().st_mtime_ns == before
-    other = run_augment(root, db, tmp_path / "a", 2, seed=10, config=CONFIG, progress=False)
-    assert other["counts"]["written"] == 2
+def test_same_bytes_on_one_or_two_workers_and_dask(
+    world: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The samples and the manifest are the same bytes serially, on a forced pool of two and on Dask."""
+    from dask.distributed import LocalCluster
+
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
+    _augment(world, tmp_path / "a", 3, 9)
+    _augment(world, tmp_path / "b", 3, 9, workers=2)
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        _augment(world, tmp_path / "c", 3, 9, scheduler=cluster.scheduler_address)
+    assert sorted(_files(tmp_path / "a")) == ["000000.npz", "000001.npz", "000002.npz", "manifest.json"]
+    assert _files(tmp_path / "a") == _files(tmp_path / "b") == _files(tmp_path / "c")
+
+
+def test_rerun_resumes_other_options_refused_overwrite_replaces(
+    world: tuple[Path, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "a"
+    _augment(world, out, 2, 9)
+    before = (out / "000000.npz").stat().st_mtime_ns
+    again = _augment(world, out, 2, 9)
+    assert again.skipped == 2 and again.ran == 0 and again.manifest["counts"]["pairs"] == 2
+    assert (out / "000000.npz").stat().st_mtime_ns == before
+    with pytest.raises(DftInputError, match=r"manifest.json: written with other options \(seed 9 -> 10\)"):
+        _augment(world, out, 2, 10)
+    assert (out / "000000.npz").stat().st_mtime_ns == before
+    other = _augment(world, out, 1, 10, overwrite=True)
+    assert other.ran == 1 and sorted(_files(out)) == ["000000.npz", "manifest.json"]
+    _augment(world, tmp_path / "fresh", 1, 10)
+    assert _files(out) == _files(tmp_path / "fresh")
+
+
+def test_interrupted_then_resumed_counts_the_whole_job(
+    world: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run stopped after 3 of 5 samples and resumed writes the manifest (counts over all 5 samples) and
+    the files of one uninterrupted run."""
+    full = _augment(world, tmp_path / "full", 5, 2).manifest
+    real = run_module.augment_job
+
+    def stop_at_three(job: run_module.AugmentJob) -> dict:
+        if job.index == 3:
+            raise KeyboardInterrupt
+        return real(job)
+
+    with monkeypatch.context() as m:
+        m.setattr(run_module, "augment_job", stop_at_three)
+        with pytest.raises(KeyboardInterrupt):
+            _augment(world, tmp_path / "cut", 5, 2)
+    cut = json.loads((tmp_path / "cut" / "manifest.json").read_text())
+    assert not cut["complete"] and cut["counts"]["pairs"] == 3
+    resumed = _augment(world, tmp_path / "cut", 5, 2)
+    assert resumed.ran == 2 and resumed.skipped == 3
+    assert resumed.manifest == full and full["counts"]["pairs"] == 5
+    assert full["counts"]["pasted"] == sum(u["record"]["pasted"] for u in full["units"].values())
+    assert _files(tmp_path / "cut") == _files(tmp_path / "full")
 
 
 def test_flow_folder_gives_the_same_samples(world: tuple[Path, Path], tmp_path: Path) -> None:
-    root, db = world
+    root, _ = world
     tr = TrackingRoot(root)
-    run_flow(tr, tmp_path / "flow", tr.sequences(), FlowConfig(), progress=False)
-    run_augment(root, db, tmp_path / "x", 2, seed=3, config=CONFIG, progress=False)
-    run_augment(
-        root, db, tmp_path / "y", 2, seed=3, config=CONFIG, flow_dir=tmp_path / "flow", progress=False
-    )
+    run_flow(tr, tmp_path / "flow", FlowConfig())
+    _augment(world, tmp_path / "x", 2, 3)
+    _augment(world, tmp_path / "y", 2, 3, flow_dir=tmp_path / "flow")
     for k in range(2):
         name = f"{k:06d}.npz"
         assert (tmp_path / "x" / name).read_bytes() == (tmp_path / "y" / name).read_bytes()
@@ -144,6 +205,16 @@ def test_cli(world: tuple[Path, Path], kitti_object: Path, tmp_path: Path) -> No
         "000001.npz",
         "manifest.json",
     ]
+    quick = ["augment", str(root), str(db), str(tmp_path / "aug"), "--pairs", "2", "--placement", "original",
+             "--no-scaling", "--no-progress"]
+    refused = runner.invoke(app, [*quick, "--seed", "2"], env={"COLUMNS": "300"})
+    assert refused.exit_code == 2 and len(refused.output.strip().splitlines()) == 1
+    assert "manifest.json" in refused.output and "seed 1 -> 2" in refused.output
+    same = runner.invoke(app, [*quick, "--seed", "1"], env=env)
+    said = " ".join(same.output.split())  # the console wraps long tmp paths
+    assert same.exit_code == 0 and "0 pairs written" in said and "(2 already there)" in said
+    replaced = runner.invoke(app, [*quick, "--seed", "2", "--overwrite", "--workers", "2"], env=env)
+    assert replaced.exit_code == 0 and "2 pairs written" in replaced.output, replaced.output
     png = (tmp_path / "prev" / "000000.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and not (tmp_path / "prev" / "000001.png").exists()
     assert sorted(p.name for p in (tmp_path / "prev").iterdir()) == ["000000.pdf", "000000.png"]

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import assert_pair_invariants
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dft_data.augment import (
     AugmentConfig,
     AugmentedDataset,
-    AugmentedPair,
     ClassMotion,
     GTSampler,
     GTSampling,
@@ -33,13 +33,13 @@ from dft_data.augment import (
 )
 from dft_data.augment.global_steps import flip_map, rotation_map, scaling_map
 from dft_data.augment.gt_sampling import box_index, near_mask
+from dft_data.augment.io import KEYS
 from dft_data.augment.occlusion import range_cells
 from dft_data.errors import DftInputError
 from dft_data.flow.labels import compute_flow
+from dft_data.flow.pairs import FramePair
 from dft_data.geometry import (
     SE3,
-    bev_intersection,
-    box_motion,
     box_poses,
     points_in_boxes,
     rot_z,
@@ -58,7 +58,7 @@ def _in_box(rng: np.random.Generator, box: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([SE3.from_yaw(box[6], box[:3]).transform_from(local), rng.random(n)])
 
 
-def make_pair(seed: int = 0, ego: SE3 = EGO, ground_z: float = GROUND_Z) -> AugmentedPair:
+def make_pair(seed: int = 0, ego: SE3 = EGO, ground_z: float = GROUND_Z) -> FramePair:
     """A pair with a flat ground grid, three moving scene objects and exact flow."""
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(np.arange(-40, 40, 0.5), np.arange(-40, 40, 0.5)), -1).reshape(-1, 2)
@@ -81,7 +81,7 @@ def make_pair(seed: int = 0, ego: SE3 = EGO, ground_z: float = GROUND_Z) -> Augm
     g2[:, :3] = ego.transform_from(ground[:, :3])
     p2 = np.vstack([g2, *[_in_box(rng, b, 150) for b in boxes2]]).astype(np.float32)
     fl = compute_flow(p1, boxes1, ids, boxes2, ids, ego, box_margin=0.0)
-    return AugmentedPair(p1, p2, boxes1, boxes2, ids, ids, classes, classes, fl.flow, fl.valid, ego)
+    return FramePair(p1, p2, boxes1, boxes2, ids, ids, classes, classes, fl.flow, fl.valid, ego, fl.track_id)
 
 
 def make_db(path: Path, seed: int = 0, n: int = 60, with_pairs: bool = False) -> GTDatabase:
@@ -146,28 +146,6 @@ def pair_db(tmp_path_factory: pytest.TempPathFactory) -> GTDatabase:
     return make_db(tmp_path_factory.mktemp("pdb") / "db", seed=1, with_pairs=True)
 
 
-def assert_pair_invariants(pair: AugmentedPair, margin: float = 1e-3) -> None:
-    """No BEV overlap inside a frame; object points of frame 1 moved by their flow lie in their box at t;
-    that flow is the box transformation. Object points are those deeper than ``margin`` inside a box:
-    float32 rounding of the global maps may carry a ground point that touched a box face just inside."""
-    for boxes in (pair.boxes1, pair.boxes2):
-        inter = bev_intersection(boxes, boxes)
-        np.fill_diagonal(inter, 0.0)
-        assert (inter <= 1e-9).all()
-    idx = points_in_boxes(pair.points1, pair.boxes1, -margin)
-    row_t = {int(t): j for j, t in enumerate(pair.track_ids2)}
-    for m in np.unique(idx[idx >= 0]):
-        j = row_t.get(int(pair.track_ids1[m]))
-        sel = (idx == m) & pair.valid
-        if j is None or not sel.any():
-            continue
-        p = pair.points1[sel, :3].astype(np.float64)
-        moved = p + pair.flow[sel]
-        assert (points_in_boxes(moved, pair.boxes2[j : j + 1], margin) == 0).all()
-        expect = box_motion(pair.boxes1[m], pair.boxes2[j]).transform_from(p)
-        np.testing.assert_allclose(moved, expect, atol=1e-3)
-
-
 def test_make_pair_is_consistent() -> None:
     assert_pair_invariants(make_pair())
 
@@ -205,8 +183,14 @@ def test_gt_sampling_invariants(db: GTDatabase, seed: int, placement: str, occlu
     assert (points_in_boxes(out.points1[:n_scene], pb1) < 0).all()
     assert (points_in_boxes(out.points1[n_scene:], pb1) >= 0).all()
     assert out.valid[n_scene:].all()
-    counts = np.bincount(points_in_boxes(out.points1[n_scene:], pb1), minlength=a)
+    owner = points_in_boxes(out.points1[n_scene:], pb1)
+    counts = np.bincount(owner, minlength=a)
     assert (counts >= cfg.min_points).all()
+    # Point track ids follow: a pasted point has its box's fresh id, a scene point keeps its own.
+    assert out.point_track_id is not None and pair.point_track_id is not None
+    np.testing.assert_array_equal(out.point_track_id[n_scene:], ids[owner])
+    if not occlusion:
+        np.testing.assert_array_equal(out.point_track_id[:n_scene], pair.point_track_id[keep1])
     if not occlusion:
         assert n_scene == n_keep
         np.testing.assert_array_equal(out.points1[:n_keep], pair.points1[keep1])
@@ -348,8 +332,8 @@ def test_augmentor_deterministic_and_files(db: GTDatabase, tmp_path: Path) -> No
     assert (tmp_path / "a" / "000000.npz").read_bytes() != (tmp_path / "a" / "000001.npz").read_bytes()
     assert_pair_invariants(a)
     back = load_augmented(tmp_path / "a" / "000000.npz")
-    for k, v in a.arrays().items():
-        np.testing.assert_array_equal(getattr(back, k), v)
+    for k in KEYS:
+        np.testing.assert_array_equal(getattr(back, k), getattr(a, k))
     assert back.classes1.dtype.kind == "U"
     ds = AugmentedDataset(tmp_path / "a")
     assert len(ds) == 2 and len(ds[1].points1) == len(c.points1)

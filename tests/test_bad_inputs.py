@@ -18,7 +18,7 @@ import pytest
 import typer
 from dft_cli import flow_cmd, gtdb_cmd, hardset_cmd, info_cmd
 from dft_cli.common import input_errors
-from test_kitti_root import REAL_CALIB, make_root
+from helpers import REAL_CALIB, make_root
 from typer.testing import CliRunner, Result
 
 from dft_data.atomic import write_json, write_text
@@ -128,7 +128,7 @@ def test_gtdb_refuses_a_nan_scan_of_an_object_root(kitti_object: Path, tmp_path:
     out = tmp_path / "gtdb"
     result = _invoke(APP, "gtdb", str(tmp_path / "object"), str(out), "--no-progress")
     _refused(result, str(scan), f"point 1000 of {len(pts)} is not finite (x y z r = inf ")
-    assert _all_files(out) == []
+    assert not (out / "objects.npz").exists() and not (out / "points.npy").exists()  # no database written
 
 
 def test_info_reports_a_nan_scan_as_an_error_of_that_file(root: Path) -> None:

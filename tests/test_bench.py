@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from dft_cli import bench_cmd
 from dft_cli.main import app
-from test_flow_world import build_world
+from helpers import build_world
 from typer.testing import CliRunner
 
 from dft_bench.bench import (

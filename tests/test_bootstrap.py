@@ -11,6 +11,7 @@ import pytest
 import trackeval
 from hypothesis import given
 from hypothesis import strategies as st
+from perturb_tracks import perturbed_result
 
 from dft_bench.eval import evaluate
 from dft_bench.eval.bootstrap import (
@@ -28,7 +29,6 @@ from dft_bench.eval.bootstrap import (
 from dft_bench.eval.config import CLASS_RULES, EvalConfig
 from dft_bench.eval.data import read_tracking_file, sequence_lengths
 from dft_bench.eval.kitti3d import scored_sequence
-from dft_bench.eval.perturb import perturbed_result
 from dft_bench.eval.preprocess import preprocess_sequence
 from dft_bench.eval.runner import evaluate_units
 from dft_data.kitti.root import TrackingRoot

@@ -62,7 +62,7 @@ def test_false_positives_sit_on_scan_structure() -> None:
 
 
 def test_roots_with_scans_are_simulated_deterministically(tmp_path: Path) -> None:
-    from test_flow_world import build_world
+    from helpers import build_world
 
     root = TrackingRoot(build_world(tmp_path / "w", seqs=2, frames=8))
     assert root.has_scans("0000")

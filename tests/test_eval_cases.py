@@ -213,6 +213,21 @@ def test_samota_by_hand(tmp_path: Path, sim: str) -> None:
     _check(s, {"sAMOTA": 100 * (1 + 1 + 2 / 3) / 4, "AMOTA": 100 * 1.5 / 4, "AMOTP": 75})
 
 
+def test_progress_reports_each_phase_from_zero_to_its_total(tmp_path: Path) -> None:
+    gt = _track(0, "Car", 15.0, 2.0)
+    root, trackers = make_case(tmp_path, gt, _track(0, "Car", 15.0, 2.0, score=0.9), 2)
+    cfg = EvalConfig(sim="2d", classes=("car", "pedestrian"), metrics=("hota", "samota"), samota_points=4,
+                     samota_protocol="dft")
+    calls: list[tuple[str, int, int]] = []
+    evaluate(root, trackers, config=cfg, progress=lambda *c: calls.append(c))
+    phases = list(dict.fromkeys(c[0] for c in calls))
+    assert phases == ["evaluating", "sAMOTA trk car", "sAMOTA trk pedestrian"]
+    assert [c for c in calls if c[0] == "evaluating"] == [("evaluating", 0, 1), ("evaluating", 1, 1)]
+    for phase in phases[1:]:  # one step a recall point scored, at most samota_points of them
+        steps = [c[1:] for c in calls if c[0] == phase]
+        assert steps == [(d, 4) for d in range(len(steps))] and len(steps) <= 5
+
+
 def test_recall_thresholds() -> None:
     assert recall_thresholds([0.3, 0.9, 0.3, 0.9], 4, 4) == ([0.9, 0.3, 0.3], [0.25, 0.5, 0.75])
     thr, rec = recall_thresholds([1.0] * 80, 80, 40)

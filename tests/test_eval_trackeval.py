@@ -16,12 +16,12 @@ import pytest
 import trackeval
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from perturb_tracks import perturbed_result
 
 from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.eval.config import CLASS_RULES
 from dft_bench.eval.data import read_tracking_file, sequence_lengths
 from dft_bench.eval.kitti3d import scored_sequence
-from dft_bench.eval.perturb import perturbed_result
 from dft_bench.eval.preprocess import frame_similarities, preprocess_sequence
 from dft_bench.eval.runner import CLEAR_COUNTS, COMBINED, COUNT_FIELDS, IDENTITY_COUNTS, IDENTITY_FIELDS
 from dft_data.geometry import bev_iou, iou_3d

@@ -9,9 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 import typer
-from conftest import KITTI_TRACKING, SHARED_DATA
 from dft_cli import export_cmd
-from test_flow_world import build_world
+from helpers import KITTI_TRACKING, SHARED_DATA, build_world
 from typer.testing import CliRunner
 
 from dft_bench.export_kitti import SUBSETS, export_kitti

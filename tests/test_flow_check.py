@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 import typer
 from dft_cli import flow_cmd
+from helpers import OBJECTS, build_world
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_flow_world import OBJECTS, build_world
 from typer.testing import CliRunner
 
 from dft_data.errors import DftInputError
@@ -25,6 +25,7 @@ from dft_data.flow.pairs import load_pair
 from dft_data.flow.pipeline import FlowConfig, run_flow
 from dft_data.flow.plots import plot_error_vs_yaw, plot_pair_bev
 from dft_data.flow.ply import PLY_DTYPE, pair_vertices, read_ply, write_pair_ply
+from dft_data.kitti.root import TrackingRoot
 from dft_data.plotting import DPI, save_figure
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -91,13 +92,13 @@ def test_group_sums_match_plain_metrics(seed: int) -> None:
 def labelled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     base = tmp_path_factory.mktemp("check")
     build_world(base / "root", frames=5)
-    run_flow(base / "root", base / "tf", ["0000"], FlowConfig(), progress=False)
-    run_flow(base / "root", base / "tr", ["0000"], FlowConfig(method="translation"), progress=False)
+    run_flow(TrackingRoot(base / "root"), base / "tf", FlowConfig(), sequences=["0000"])
+    run_flow(TrackingRoot(base / "root"), base / "tr", FlowConfig(method="translation"), sequences=["0000"])
     return base
 
 
 def test_check_with_truth_separates_the_methods(labelled: Path) -> None:
-    res = check_flow(labelled / "root", [labelled / "tf", labelled / "tr"], progress=False)
+    res = check_flow(labelled / "root", [labelled / "tf", labelled / "tr"])
     assert res.has_truth
     m = res.metrics.set_index(["source", "group", "value"])
     tf, tr = m.loc[("transformation", "all", "all")], m.loc[("translation", "all", "all")]
@@ -122,17 +123,17 @@ def test_check_with_truth_separates_the_methods(labelled: Path) -> None:
 def test_compare_without_truth_computes_the_other_method(labelled: Path, tmp_path: Path) -> None:
     shutil.copytree(labelled / "root", tmp_path / "root")
     shutil.rmtree(tmp_path / "root" / "training" / "sim_flow")
-    res = check_flow(tmp_path / "root", [labelled / "tf"], compare=True, progress=False)
+    res = check_flow(tmp_path / "root", [labelled / "tf"], compare=True)
     assert not res.has_truth and res.metrics.empty
     per = res.objects.groupby("source")["residual_m"].mean()
     assert set(per.index) == {"transformation", "translation"}
     assert per["translation"] > 5 * per["transformation"]
     with pytest.raises(DftInputError, match="manifest"):
-        check_flow(tmp_path / "root", [tmp_path], progress=False)
+        check_flow(tmp_path / "root", [tmp_path])
 
 
 def test_plots_and_ply(labelled: Path, tmp_path: Path) -> None:
-    res = check_flow(labelled / "root", [labelled / "tf", labelled / "tr"], progress=False)
+    res = check_flow(labelled / "root", [labelled / "tf", labelled / "tr"])
     assert_figure(plot_error_vs_yaw(res, tmp_path / "yaw"), tmp_path / "yaw", (12.5, 5.2))  # EPE + residual
     no_truth = dataclasses.replace(res, has_truth=False, metrics=res.metrics.iloc[:0])
     assert_figure(plot_error_vs_yaw(no_truth, tmp_path / "yaw1"), tmp_path / "yaw1", (6.5, 5.2))  # one panel
@@ -141,8 +142,11 @@ def test_plots_and_ply(labelled: Path, tmp_path: Path) -> None:
     pair = load_pair(labelled / "root", "0000", 1, flow_dir=labelled / "tf")
     # moving objects: the whole view and a zoom; a suffix on the path is dropped
     assert_figure(plot_pair_bev(pair, tmp_path / "bev.png"), tmp_path / "bev", (13.0, 7.6))
-    still = dataclasses.replace(pair, flow=(pair.points1[:, :3] @ pair.lidar_t_SE3_lidar_tm1[:3, :3].T
-                                            + pair.lidar_t_SE3_lidar_tm1[:3, 3] - pair.points1[:, :3]))
+    ego = pair.lidar_t_SE3_lidar_tm1
+    assert ego is not None
+    m = ego.as_matrix()  # the ego motion by hand, not through SE3.transform_from
+    p1 = pair.points1[:, :3]
+    still = dataclasses.replace(pair, flow=p1 @ m[:3, :3].T + m[:3, 3] - p1)
     assert_figure(plot_pair_bev(still, tmp_path / "still"), tmp_path / "still", (7.5, 7.6))  # no zoom panel
     write_pair_ply(tmp_path / "pair.ply", pair)
     back = read_ply(tmp_path / "pair.ply")
@@ -151,8 +155,7 @@ def test_plots_and_ply(labelled: Path, tmp_path: Path) -> None:
     assert len(back) == n1 + len(pair.points2) and back.dtype == PLY_DTYPE
     flow_back = np.column_stack([back["flow_x"], back["flow_y"], back["flow_z"]])
     np.testing.assert_allclose(flow_back[:n1], pair.flow)
-    ego = pair.lidar_t_SE3_lidar_tm1
-    want = pair.points1[:, :3] @ ego[:3, :3].T + ego[:3, 3]
+    want = pair.points1[:, :3] @ m[:3, :3].T + m[:3, 3]
     np.testing.assert_allclose(np.column_stack([back["x"], back["y"], back["z"]])[:n1], want, atol=1e-4)
     cloud = o3d.io.read_point_cloud(str(tmp_path / "pair.ply"))  # an independent reader
     assert len(cloud.points) == len(back) and cloud.has_colors()

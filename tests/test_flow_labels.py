@@ -9,12 +9,19 @@ from hypothesis import strategies as st
 
 from dft_data.flow.labels import (
     FlowLabels,
-    box_motions,
     compute_flow,
     label_points,
     label_points_reference,
 )
-from dft_data.geometry import SE3, box_corners, box_motion, points_in_boxes_reference, rot_z, transform_boxes
+from dft_data.geometry import (
+    SE3,
+    box_corners,
+    box_motion,
+    box_motions,
+    points_in_boxes_reference,
+    rot_z,
+    transform_boxes,
+)
 
 
 def _box(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import typer
 from dft_cli import flow_cmd
-from test_flow_world import ENDING_TRACK, OBJECTS, build_world
+from helpers import ENDING_TRACK, OBJECTS, build_world
 from typer.testing import CliRunner
 
 from dft_data.errors import DftInputError
@@ -33,7 +33,7 @@ def _files(out: Path) -> dict[str, bytes]:
 
 
 def test_format_and_manifest(world: Path, tmp_path: Path) -> None:
-    man = run_flow(world, tmp_path, ["0000", "0001"], FlowConfig(), progress=False)
+    man = run_flow(TrackingRoot(world), tmp_path, FlowConfig(), sequences=["0000", "0001"])
     root = TrackingRoot(world)
     poses = root.lidar_poses("0000")
     for f in range(5):
@@ -62,7 +62,7 @@ def test_format_and_manifest(world: Path, tmp_path: Path) -> None:
 def test_transformation_matches_truth_translation_grows_with_yaw(world: Path, tmp_path: Path) -> None:
     errors: dict[str, dict[int, list[np.ndarray]]] = {}
     for method in ("transformation", "translation"):
-        run_flow(world, tmp_path / method, ["0000"], FlowConfig(method=method), progress=False)
+        run_flow(TrackingRoot(world), tmp_path / method, FlowConfig(method=method), sequences=["0000"])
         errors[method] = {k: [] for k in range(len(OBJECTS))}
         for f in range(5):
             lab, truth = read_flow_npz(tmp_path / method / "0000" / f"{f:06d}.npz"), _truth(world, "0000", f)
@@ -90,7 +90,7 @@ def test_transformation_matches_truth_translation_grows_with_yaw(world: Path, tm
 
 def test_without_oxts_background_is_invalid(tmp_path: Path) -> None:
     root = build_world(tmp_path / "root", frames=3, oxts=False)
-    man = run_flow(root, tmp_path / "out", ["0000"], FlowConfig(), progress=False)
+    man = run_flow(TrackingRoot(root), tmp_path / "out", FlowConfig(), sequences=["0000"])
     assert man["ego_known"] == {"0000": False}
     d = read_flow_npz(tmp_path / "out" / "0000" / "000000.npz")
     truth = _truth(root, "0000", 0)
@@ -105,7 +105,7 @@ def test_without_oxts_background_is_invalid(tmp_path: Path) -> None:
 def test_missing_scans_are_skipped_and_listed_stride(tmp_path: Path) -> None:
     root = build_world(tmp_path / "root", frames=6)
     (root / "training" / "velodyne" / "0000" / "000002.bin").unlink()
-    man = run_flow(root, tmp_path / "s1", ["0000"], FlowConfig(), progress=False)
+    man = run_flow(TrackingRoot(root), tmp_path / "s1", FlowConfig(), sequences=["0000"])
     assert sorted(p.name for p in (tmp_path / "s1" / "0000").iterdir()) == ["000000.npz", "000003.npz",
                                                                             "000004.npz"]
     assert man["skipped_pairs"] == [
@@ -113,7 +113,7 @@ def test_missing_scans_are_skipped_and_listed_stride(tmp_path: Path) -> None:
         {"seq": "0000", "frame": 2, "frame_to": 3, "reason": "missing scan 000002"},
     ]
     assert man["counts"]["pairs"] == 3 and man["counts"]["skipped_pairs"] == 2
-    man2 = run_flow(root, tmp_path / "s2", ["0000"], FlowConfig(stride=2), progress=False)
+    man2 = run_flow(TrackingRoot(root), tmp_path / "s2", FlowConfig(stride=2), sequences=["0000"])
     assert [(p["frame"], p["frame_to"]) for p in man2["skipped_pairs"]] == [(0, 2), (2, 4)]
     assert sorted(p.name for p in (tmp_path / "s2" / "0000").iterdir()) == ["000001.npz", "000003.npz"]
     d = read_flow_npz(tmp_path / "s2" / "0000" / "000001.npz")
@@ -124,40 +124,45 @@ def test_missing_scans_are_skipped_and_listed_stride(tmp_path: Path) -> None:
 
 def test_resume_skips_finished_pairs_and_redoes_on_new_options(world: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    first = run_flow(world, out, ["0000"], FlowConfig(), progress=False)
+    first = run_flow(TrackingRoot(world), out, FlowConfig(), sequences=["0000"])
     before = _files(out)
     stamp = {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")}
     (out / "0000" / "000003.npz").unlink()
     for p in stamp:
         if p.exists():
             os.utime(p, ns=(1, 1))
-    again = run_flow(world, out, ["0000"], FlowConfig(), progress=False)
+    again = run_flow(TrackingRoot(world), out, FlowConfig(), sequences=["0000"])
     assert again == first
     rewritten = [p.name for p in out.rglob("*.npz") if p.stat().st_mtime_ns != 1]
     assert rewritten == ["000003.npz"]
     assert _files(out) == before
-    run_flow(world, out, ["0000"], FlowConfig(box_margin=0.1), progress=False)
+    with pytest.raises(DftInputError, match="other options .*box_margin 0.05 -> 0.1.*--overwrite") as err:
+        run_flow(TrackingRoot(world), out, FlowConfig(box_margin=0.1), sequences=["0000"])
+    assert err.value.path == out / "manifest.json" and "\n" not in str(err.value)
+    assert all(p.stat().st_mtime_ns == 1 for p in out.rglob("*.npz") if p.name != "000003.npz")
+    with pytest.raises(DftInputError, match="sequences"):  # other inputs are refused the same way
+        run_flow(TrackingRoot(world), out, FlowConfig(), sequences=["0000", "0001"])
+    wide = run_flow(TrackingRoot(world), out, FlowConfig(box_margin=0.1), sequences=["0000"], overwrite=True)
     assert all(p.stat().st_mtime_ns != 1 for p in out.rglob("*.npz"))
-    # a second sequence with the same options joins the manifest
-    both = run_flow(world, out, ["0001"], FlowConfig(box_margin=0.1), progress=False)
-    assert sorted(both["sequences"]) == ["0000", "0001"] and both["counts"]["pairs"] == 10
+    assert wide["options"]["box_margin"] == 0.1 and wide["counts"]["pairs"] == 5
+    assert _files(out) != before
 
 
 def test_interrupted_run_resumes(world: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    full = run_flow(world, out, ["0000"], FlowConfig(), progress=False)
+    full = run_flow(TrackingRoot(world), out, FlowConfig(), sequences=["0000"])
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["complete"] = False  # as left before the first job of a run that was then killed
     (out / "manifest.json").write_text(json.dumps(manifest))
     for f in (1, 2):
         (out / "0000" / f"{f:06d}.npz").unlink()
     os.utime(out / "0000" / "000000.npz", ns=(1, 1))
-    assert run_flow(world, out, ["0000"], FlowConfig(), progress=False) == full
+    assert run_flow(TrackingRoot(world), out, FlowConfig(), sequences=["0000"]) == full
     assert (out / "0000" / "000000.npz").stat().st_mtime_ns == 1
 
 
 def test_classes_option(world: Path, tmp_path: Path) -> None:
-    man = run_flow(world, tmp_path, ["0000"], FlowConfig(classes=("car",)), progress=False)
+    man = run_flow(TrackingRoot(world), tmp_path, FlowConfig(classes=("car",)), sequences=["0000"])
     assert man["options"]["classes"] == ["Car"]
     d, truth = read_flow_npz(tmp_path / "0000" / "000000.npz"), _truth(world, "0000", 0)
     cars = [k for k, o in enumerate(OBJECTS) if o[0] == "Car"]
@@ -168,16 +173,20 @@ def test_classes_option(world: Path, tmp_path: Path) -> None:
         FlowConfig(classes=("DontCare",))
 
 
-def test_workers_and_dask_give_identical_bytes(world: Path, tmp_path: Path) -> None:
-    run_flow(world, tmp_path / "w1", ["0000", "0001"], FlowConfig(), workers=1, progress=False)
-    run_flow(world, tmp_path / "w2", ["0000", "0001"], FlowConfig(), workers=2, progress=False)
+def test_workers_and_dask_give_identical_bytes(
+    world: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)  # a pool even for this small job
+    run_flow(TrackingRoot(world), tmp_path / "w1", FlowConfig(), sequences=["0000", "0001"], workers=1)
+    run_flow(TrackingRoot(world), tmp_path / "w2", FlowConfig(), sequences=["0000", "0001"], workers=2)
     one = _files(tmp_path / "w1")
     assert len(one) == 11 and one == _files(tmp_path / "w2")
     from dask.distributed import LocalCluster
 
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
         address = cluster.scheduler_address
-        run_flow(world, tmp_path / "dask", ["0000", "0001"], FlowConfig(), scheduler=address, progress=False)
+        run_flow(TrackingRoot(world), tmp_path / "dask", FlowConfig(), sequences=["0000", "0001"],
+                 scheduler=address)
         # the same jobs through the command line's --scheduler
         app = typer.Typer()
         flow_cmd.register(app)
@@ -190,17 +199,33 @@ def test_workers_and_dask_give_identical_bytes(world: Path, tmp_path: Path) -> N
     assert _files(tmp_path / "dask_cli") == one
 
 
-def test_bad_inputs_name_the_file(tmp_path: Path) -> None:
+def test_cli_rerun_rule_and_overwrite(world: Path, tmp_path: Path) -> None:
+    app = typer.Typer()
+    flow_cmd.register(app)
+    out = tmp_path / "cli"
+    args = ["flow", str(world), str(out), "--seqs", "0", "--no-progress"]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    res = CliRunner().invoke(app, [*args, "--box-margin", "0.1"])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    line = next(t for t in res.output.splitlines() if t.startswith("error:"))
+    assert str(out / "manifest.json") in line and "box_margin 0.05 -> 0.1" in line and "--overwrite" in line
+    res = CliRunner().invoke(app, [*args, "--box-margin", "0.1", "--overwrite"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "manifest.json").read_text())["options"]["box_margin"] == 0.1
+
+
+def test_bad_inputs_name_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
     root = build_world(tmp_path / "root", frames=3)
     label = root / "training" / "label_02" / "0000.txt"
     lines = label.read_text().splitlines()
     label.write_text("\n".join([*lines, lines[0]]) + "\n")
     with pytest.raises(DftInputError, match="appears twice") as err:
-        run_flow(root, tmp_path / "out", ["0000"], FlowConfig(), progress=False)
+        run_flow(TrackingRoot(root), tmp_path / "out", FlowConfig(), sequences=["0000"])
     assert err.value.path == label
     label.write_text("\n".join([*lines, "0 1 Car 0 0"]) + "\n")
     with pytest.raises(DftInputError) as err:
-        run_flow(root, tmp_path / "out", ["0000"], FlowConfig(), progress=False)
+        run_flow(TrackingRoot(root), tmp_path / "out", FlowConfig(), sequences=["0000"])
     assert err.value.path == label and err.value.line == len(lines) + 1
     label.write_text("\n".join(lines) + "\n")
     scan = root / "training" / "velodyne" / "0000" / "000001.bin"
@@ -208,11 +233,12 @@ def test_bad_inputs_name_the_file(tmp_path: Path) -> None:
     scan.write_bytes(good[:-6])
     for workers in (1, 2):  # the error crosses the process pool intact
         with pytest.raises(DftInputError, match="multiple of 16") as err:
-            run_flow(root, tmp_path / f"w{workers}", ["0000"], FlowConfig(), workers=workers, progress=False)
+            run_flow(TrackingRoot(root), tmp_path / f"w{workers}", FlowConfig(), sequences=["0000"],
+                     workers=workers)
         assert err.value.path == scan
         assert not (tmp_path / f"w{workers}" / "0000" / "000001.npz").exists()
     scan.write_bytes(good)
     (tmp_path / "out").mkdir(exist_ok=True)
     (tmp_path / "out" / "manifest.json").write_text("{not json")
     with pytest.raises(DftInputError, match="JSON"):
-        run_flow(root, tmp_path / "out", ["0000"], FlowConfig(), progress=False)
+        run_flow(TrackingRoot(root), tmp_path / "out", FlowConfig(), sequences=["0000"])

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dft_data.flow.labels import box_motions
 from dft_data.flow.pipeline import FlowConfig, read_flow_npz, run_flow
+from dft_data.geometry import box_motions
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.velodyne import write_velodyne
@@ -41,7 +41,7 @@ def real_root(tmp_path_factory: pytest.TempPathFactory, kitti_tracking: Path) ->
 
 
 def test_real_tracklets_gap_and_labels(real_root: Path) -> None:
-    man = run_flow(real_root, real_root.parent / "flow", ["0001"], FlowConfig(), progress=False)
+    man = run_flow(TrackingRoot(real_root), real_root.parent / "flow", FlowConfig(), sequences=["0001"])
     skipped = {(p["frame"], p["frame_to"]): p["reason"] for p in man["skipped_pairs"]}
     for tm1 in range(176, 181):
         assert (tm1, tm1 + 1) in skipped

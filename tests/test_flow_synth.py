@@ -9,6 +9,7 @@ import pytest
 
 from dft_data.flow.check import check_flow
 from dft_data.flow.pipeline import FlowConfig, read_flow_npz, run_flow
+from dft_data.kitti.root import TrackingRoot
 from dft_data.synth import SynthConfig, synthesize
 
 
@@ -17,7 +18,7 @@ def synth_labels(tmp_path_factory: pytest.TempPathFactory) -> Path:
     base = tmp_path_factory.mktemp("synth")
     config = SynthConfig(n_seqs=1, n_frames=6, azimuth_step_deg=0.5, n_moving_cars=10, n_parked_cars=4)
     synthesize(base / "root", config, seed=1)
-    run_flow(base / "root", base / "tf", ["0000"], FlowConfig(), progress=False)
+    run_flow(TrackingRoot(base / "root"), base / "tf", FlowConfig(), sequences=["0000"])
     return base
 
 
@@ -53,9 +54,9 @@ def _own_point_epe(synth_labels: Path, method_dir: str) -> dict[tuple[int, int],
 
 
 def test_translation_error_grows_with_yaw_change(synth_labels: Path) -> None:
-    run_flow(synth_labels / "root", synth_labels / "tr", ["0000"], FlowConfig(method="translation"),
-             progress=False)
-    res = check_flow(synth_labels / "root", [synth_labels / "tf"], progress=False)
+    run_flow(TrackingRoot(synth_labels / "root"), synth_labels / "tr", FlowConfig(method="translation"),
+             sequences=["0000"])
+    res = check_flow(synth_labels / "root", [synth_labels / "tf"])
     yaw = {(int(r.frame), int(r.track_id)): float(r.yaw_change_deg) for r in res.objects.itertuples()}
     tf, tr = _own_point_epe(synth_labels, "tf"), _own_point_epe(synth_labels, "tr")
     keys = sorted(set(tf) & set(yaw))

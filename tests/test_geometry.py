@@ -17,6 +17,7 @@ from dft_data.geometry import (
     bev_iou_reference,
     box_corners,
     box_motion,
+    box_motions,
     camera_to_lidar_boxes,
     giou_3d,
     grow_boxes,
@@ -96,6 +97,22 @@ def test_box_motion_turning_90_deg_about_centre() -> None:
     np.testing.assert_allclose(m.transform_from(np.array([10.0, 1.0, 0.5])), [9.0, 0.0, 0.5], atol=1e-12)
 
 
+def test_box_motions_are_box_motion_of_each_box() -> None:
+    rng = np.random.default_rng(2)
+    b0, b1 = random_boxes(rng, 12), random_boxes(rng, 12)
+    rot, trans = box_motions(b0, b1)
+    for k in range(12):
+        m = box_motion(b0[k], b1[k])  # SE3 composition of the two poses: an independent path
+        np.testing.assert_allclose(rot[k], m.rotation, atol=1e-12)
+        np.testing.assert_allclose(trans[k], m.translation, atol=1e-12)
+    # Hand-computed: a box turning 90 deg about its centre at (10, 0, 0).
+    r, t = box_motions(np.array([[10.0, 0, 0, 4, 2, 1.5, 0]]), np.array([[10.0, 0, 0, 4, 2, 1.5, np.pi / 2]]))
+    np.testing.assert_allclose(r[0] @ [12.0, 0.0, 0.0] + t[0], [10.0, 2.0, 0.0], atol=1e-12)
+    assert box_motions(np.zeros((0, 7)), np.zeros((0, 7)))[0].shape == (0, 3, 3)
+    with pytest.raises(ValueError, match="matched"):
+        box_motions(b0, b1[:3])
+
+
 def test_transform_boxes_matches_corners() -> None:
     rng = np.random.default_rng(0)
     boxes = random_boxes(rng, 10)
@@ -115,7 +132,24 @@ def test_points_in_boxes_boundary_rule() -> None:
     box = np.array([[0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]])
     pts = np.array([[1.0, 0.0, 0.0], [1.0 + 1e-9, 0.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, 1.01]])
     np.testing.assert_array_equal(points_in_boxes(pts, box), [0, -1, 0, -1])
-    np.testing.assert_array_equal(points_in_boxes(pts, box, margin=0.05), [0, 0, 0, 0])
+    # The margin grows length and width only (the project's one margin rule), never the height.
+    np.testing.assert_array_equal(points_in_boxes(pts, box, margin=0.05), [0, 0, 0, -1])
+    np.testing.assert_array_equal(points_in_boxes([[0.0, 1.04, 0.0]], box, margin=0.05), [0])
+    np.testing.assert_array_equal(points_in_boxes_reference(pts, box, margin=0.05), [0, 0, 0, -1])
+
+
+def test_points_in_boxes_margin_is_grow_boxes_bit_for_bit() -> None:
+    rng = np.random.default_rng(3)
+    boxes = random_boxes(rng, 20, spread=8)
+    pts = rng.uniform(-12, 12, (20000, 3))
+    pts[:, 2] = rng.uniform(-3, 3, 20000)
+    for margin in (0.05, 0.3, 1.0 / 3.0):
+        grown = grow_boxes(boxes, margin)
+        np.testing.assert_array_equal(points_in_boxes(pts, boxes, margin), points_in_boxes(pts, grown))
+        mask = points_in_boxes_mask(pts, boxes, margin)
+        np.testing.assert_array_equal(mask, points_in_boxes_mask(pts, grown))
+        ref = points_in_boxes_reference(pts, boxes, margin)
+        np.testing.assert_array_equal(ref, points_in_boxes(pts, grown))
 
 
 def test_points_in_overlapping_boxes_go_to_the_deepest() -> None:
@@ -218,8 +252,8 @@ def test_camera_lidar_round_trip_on_real_labels(kitti_tracking) -> None:
     hwl = np.array([[float(v) for v in r[10:13]] for r in rows])
     ry = np.array([float(r[16]) for r in rows])
     alpha = np.array([float(r[5]) for r in rows])
-    boxes = camera_to_lidar_boxes(loc, hwl, ry, calib.cam_SE3_lidar)
-    loc2, hwl2, ry2 = lidar_to_camera_boxes(boxes, calib.cam_SE3_lidar)
+    boxes = camera_to_lidar_boxes(loc, hwl, ry, calib.cam_from_lidar)
+    loc2, hwl2, ry2 = lidar_to_camera_boxes(boxes, calib.cam_from_lidar)
     np.testing.assert_allclose(loc2, loc, atol=1e-9)
     np.testing.assert_allclose(hwl2, hwl)
     np.testing.assert_allclose(wrap_angle(ry2 - ry), 0.0, atol=1e-12)
@@ -229,7 +263,7 @@ def test_camera_lidar_round_trip_on_real_labels(kitti_tracking) -> None:
     err_alpha = np.abs(wrap_angle(alpha_from_ry(ry, loc) - alpha))
     assert np.median(err_alpha) < 0.015 and err_alpha.max() < 0.05
     # projected 2D boxes agree with the hand-labelled ones (KITTI's 2D boxes are annotated separately)
-    xyxy, _, visible = project_boxes(boxes, calib.cam_SE3_lidar, calib.P2)
+    xyxy, _, visible = project_boxes(boxes, calib.cam_from_lidar, calib.P2)
     labelled = np.array([[float(v) for v in r[6:10]] for r in rows])
     assert visible.all()
     err = np.abs(xyxy - labelled)
@@ -240,20 +274,20 @@ def test_project_boxes_hand_case_and_truncation() -> None:
     # identity extrinsics (camera z forward, x right, y down) and a simple pinhole
     f, cu, cv = 100.0, 50.0, 40.0
     P2 = np.array([[f, 0, cu, 0], [0, f, cv, 0], [0, 0, 1, 0]], dtype=float)
-    cam_SE3_lidar = np.eye(4)
+    cam_from_lidar = np.eye(4)
     # a "lidar" box used directly in camera coordinates: centre z = 10, extent 2 x 2 x 2, yaw 0 -> x/y/z axes
     box = np.array([[0.0, 0.0, 10.0, 2.0, 2.0, 2.0, 0.0]])
-    xyxy, trunc, vis = project_boxes(box, cam_SE3_lidar, P2, image_size=(100, 80))
+    xyxy, trunc, vis = project_boxes(box, cam_from_lidar, P2, image_size=(100, 80))
     # nearest face at z = 9: u = 50 +- 100/9
     np.testing.assert_allclose(xyxy[0], [cu - f / 9, cv - f / 9, cu + f / 9, cv + f / 9])
     assert trunc[0] == pytest.approx(0.0) and vis[0]
     shifted = box.copy()
     shifted[0, 0] = 4.0  # partly right of the image
-    xyxy, trunc, vis = project_boxes(shifted, cam_SE3_lidar, P2, image_size=(100, 80))
+    xyxy, trunc, vis = project_boxes(shifted, cam_from_lidar, P2, image_size=(100, 80))
     assert xyxy[0, 2] == pytest.approx(99.0) and 0 < trunc[0] < 1 and vis[0]
     behind = box.copy()
     behind[0, 2] = -10.0
-    _, trunc, vis = project_boxes(behind, cam_SE3_lidar, P2, image_size=(100, 80))
+    _, trunc, vis = project_boxes(behind, cam_from_lidar, P2, image_size=(100, 80))
     assert not vis[0] and trunc[0] == 1.0
 
 

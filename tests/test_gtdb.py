@@ -3,6 +3,7 @@ hand-made tracking root with known motion), lazy loading and bad input."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,8 @@ from dft_data.gtdb import GTDatabase, build_gtdb, cut_objects, kitti_difficulty
 from dft_data.gtdb.database import OBJECT_COLUMNS, PAIR_COLUMNS, STRING, write_gtdb
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, write_tracking_labels
-from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
-from dft_data.kitti.root import ObjectRoot
+from dft_data.kitti.oxts import world_from_imu_to_oxts, write_oxts
+from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import write_velodyne
 
 
@@ -61,7 +62,7 @@ def test_cut_objects_local_frame() -> None:
 
 
 def test_object_database_round_trip(kitti_object: Path, tmp_path: Path) -> None:
-    db = build_gtdb(kitti_object, tmp_path / "db", "object", progress=False)
+    db = build_gtdb(ObjectRoot(kitti_object), tmp_path / "db")
     again = GTDatabase.open(tmp_path / "db")
     pd.testing.assert_frame_equal(db.objects, again.objects)
     assert isinstance(again.all_points, np.memmap)
@@ -121,7 +122,7 @@ def make_tracking_root(path: Path, kitti_tracking: Path, n_frames: int = 4, seed
     rows = []
     lidar_SE3_imu = calib.lidar_SE3_imu
     world_imu = np.stack([(_world_SE3_lidar(f) @ lidar_SE3_imu).as_matrix() for f in range(n_frames)])
-    write_oxts(base / "oxts" / "0000.txt", world_SE3_imu_to_oxts(world_imu, 49.0, 8.4, 110.0))
+    write_oxts(base / "oxts" / "0000.txt", world_from_imu_to_oxts(world_imu, 49.0, 8.4, 110.0))
     for f in range(n_frames):
         boxes = transform_boxes(_world_SE3_lidar(f).inverse(), _world_boxes(f))
         ground = np.column_stack([rng.uniform(-30, 30, (3000, 2)), np.full(3000, -1.73), rng.random(3000)])
@@ -143,7 +144,7 @@ def make_tracking_root(path: Path, kitti_tracking: Path, n_frames: int = 4, seed
 
 def test_tracking_database_pairs(kitti_tracking: Path, tmp_path: Path) -> None:
     root = make_tracking_root(tmp_path / "root", kitti_tracking)
-    db = build_gtdb(root, tmp_path / "db", "tracking", progress=False)
+    db = build_gtdb(TrackingRoot(root), tmp_path / "db")
     o = db.objects
     assert len(o) == 8 and set(o["class"]) == {"Car", "Pedestrian"}
     assert (o["num_points"] == 200).all()
@@ -174,15 +175,13 @@ def test_bad_inputs(tmp_path: Path) -> None:
     empty = tmp_path / "empty" / "training" / "label_2"
     empty.mkdir(parents=True)
     with pytest.raises(DftInputError, match="no frame"):
-        build_gtdb(tmp_path / "empty", tmp_path / "db", "object", progress=False)
-    with pytest.raises(ValueError, match="source"):
-        build_gtdb(tmp_path / "empty", tmp_path / "db", "nuscenes", progress=False)  # type: ignore[arg-type]
+        build_gtdb(ObjectRoot(tmp_path / "empty"), tmp_path / "db")
 
 
 def test_missing_scans_are_reported(kitti_tracking: Path, tmp_path: Path) -> None:
     root = make_tracking_root(tmp_path / "root", kitti_tracking)
     (root / "training" / "velodyne" / "0000" / "000002.bin").unlink()
-    db = build_gtdb(root, tmp_path / "db", "tracking", progress=False)
+    db = build_gtdb(TrackingRoot(root), tmp_path / "db")
     assert sorted(set(db.objects["frame"])) == [0, 1, 3]
     assert db.pairs is not None and db.pairs["frame_tm1"].tolist() == [0, 0]
     assert db.skipped == ("sequence 0000: 1 labelled frames without a scan (2)",)
@@ -198,7 +197,7 @@ def test_object_frame_without_labels_is_reported(kitti_object: Path, tmp_path: P
                 continue
             name = f"{f:06d}.{suffix}"
             (base / part / name).write_bytes((kitti_object / "training" / part / name).read_bytes())
-    db = build_gtdb(tmp_path / "obj", tmp_path / "db", "object", progress=False)
+    db = build_gtdb(ObjectRoot(tmp_path / "obj"), tmp_path / "db")
     assert db.objects["frame"].tolist() == [0] and db.skipped == ("frame 000002: no labels",)
 
 
@@ -289,3 +288,64 @@ def test_corrupt_tables_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(DftInputError, match="cannot read the GT database table") as err:
         GTDatabase.open(db)
     assert err.value.path == db / "objects.npz"
+
+
+def _folder_bytes(path: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(path.iterdir()) if p.is_file()}
+
+
+def test_same_bytes_on_one_or_two_workers(
+    kitti_object: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Units of one frame each, on a forced pool of two: the database and manifest of a serial run."""
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
+    monkeypatch.setattr("dft_data.gtdb.build.OBJECT_CHUNK", 1)
+    one = build_gtdb(ObjectRoot(kitti_object), tmp_path / "one")
+    build_gtdb(ObjectRoot(kitti_object), tmp_path / "two", workers=2)
+    assert sorted(_folder_bytes(tmp_path / "one")) == ["manifest.json", "objects.npz", "points.npy"]
+    assert _folder_bytes(tmp_path / "one") == _folder_bytes(tmp_path / "two")
+    assert not (tmp_path / "two" / ".gtdb_parts").exists()
+    manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert manifest["objects"] == len(one) == manifest["counts"]["objects"] == 6
+    assert len(manifest["units"]) == 3 and manifest["skipped"] == []
+
+
+def test_rerun_keeps_a_finished_database_refuses_another_root(
+    kitti_object: Path, kitti_tracking: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "db"
+    build_gtdb(ObjectRoot(kitti_object), out)
+    stamp = (out / "points.npy").stat().st_mtime_ns
+    build_gtdb(ObjectRoot(kitti_object), out)
+    assert (out / "points.npy").stat().st_mtime_ns == stamp
+    track = TrackingRoot(make_tracking_root(tmp_path / "root", kitti_tracking))
+    with pytest.raises(DftInputError, match=r"manifest.json: written with other options \(source 'object' "):
+        build_gtdb(track, out)
+    db = build_gtdb(track, out, overwrite=True)
+    assert db.source == "tracking" and db.pairs is not None
+    assert _folder_bytes(out) == _folder_bytes(build_gtdb(track, tmp_path / "fresh").path)
+
+
+def test_interrupted_build_resumes_to_the_same_database(
+    kitti_object: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dft_data.gtdb import build
+
+    monkeypatch.setattr(build, "OBJECT_CHUNK", 1)
+    full = build_gtdb(ObjectRoot(kitti_object), tmp_path / "full")
+    real = build.cut_part
+
+    def stop_at_the_last(part: build.GtdbPart) -> dict:
+        if part.frames == (2,):
+            raise KeyboardInterrupt
+        return real(part)
+
+    with monkeypatch.context() as m:
+        m.setattr(build, "cut_part", stop_at_the_last)
+        with pytest.raises(KeyboardInterrupt):
+            build_gtdb(ObjectRoot(kitti_object), tmp_path / "cut")
+    parts = sorted(p.name for p in (tmp_path / "cut" / ".gtdb_parts").iterdir())
+    assert parts == ["000000.npz", "000001.npz"]
+    assert not (tmp_path / "cut" / "objects.npz").exists()
+    build_gtdb(ObjectRoot(kitti_object), tmp_path / "cut")
+    assert _folder_bytes(tmp_path / "cut") == _folder_bytes(full.path)

@@ -298,8 +298,8 @@ def test_truncation_rule_matches_the_real_labels(kitti_tracking) -> None:
     df = read_tracking_labels(kitti_tracking / "label_02" / "0019.txt")
     calib = read_calib(kitti_tracking / "calib" / "0019.txt")
     df = df[df["type"] != "DontCare"]
-    boxes = camera_to_lidar_boxes(df[["x", "y", "z"]], df[["h", "w", "l"]], df["ry"], calib.cam_SE3_lidar)
-    _, share, _ = project_boxes(boxes, calib.cam_SE3_lidar, calib.P2)
+    boxes = camera_to_lidar_boxes(df[["x", "y", "z"]], df[["h", "w", "l"]], df["ry"], calib.cam_from_lidar)
+    _, share, _ = project_boxes(boxes, calib.cam_from_lidar, calib.P2)
     level = df["truncated"].to_numpy()
     two = level < 2
     agree = (share[two] > LEVEL1_CLIPPED_SHARE) == (level[two] == 1)
@@ -319,7 +319,7 @@ def test_rewrite_labels_round_trips_to_the_new_boxes(kitti_tracking) -> None:
     pd.testing.assert_frame_equal(out.iloc[rest], df.iloc[rest])
     same = ["frame", "track_id", "type", "occluded", "h", "w", "l"]
     pd.testing.assert_frame_equal(out.iloc[rows][same], df.iloc[rows][same])
-    xyxy, _, _ = project_boxes(new, calib.cam_SE3_lidar, calib.P2)
+    xyxy, _, _ = project_boxes(new, calib.cam_from_lidar, calib.P2)
     assert np.allclose(out.iloc[rows][["x1", "y1", "x2", "y2"]].to_numpy(), xyxy)
     alpha = out.iloc[rows]["ry"] - np.arctan2(out.iloc[rows]["x"], out.iloc[rows]["z"])
     assert np.allclose(np.angle(np.exp(1j * (alpha - out.iloc[rows]["alpha"]))), 0.0, atol=1e-9)

@@ -28,7 +28,7 @@ from dft_data.geometry import (
 from dft_data.hardset import HardsetConfig, make_hardset, perturb_boxes, read_perturbations
 from dft_data.kitti.calib import read_calib, write_calib
 from dft_data.kitti.labels import labels_to_lidar_boxes, lidar_boxes_to_labels, write_tracking_labels
-from dft_data.kitti.oxts import world_SE3_imu_to_oxts, write_oxts
+from dft_data.kitti.oxts import world_from_imu_to_oxts, write_oxts
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import write_velodyne
 from dft_data.synth import SynthConfig, synthesize
@@ -76,15 +76,15 @@ def build_root(path: Path, kitti_tracking: Path, scans: bool = True, seed: int =
     for s, seq in enumerate(SEQS):
         rng = np.random.default_rng([seed, s])
         write_calib(base / "calib" / f"{seq}.txt", calib)
-        world_SE3_lidar = np.tile(np.eye(4), (FRAMES, 1, 1))
-        world_SE3_lidar[:, 0, 3] = 0.5 * np.arange(FRAMES)
-        imu = world_SE3_lidar @ calib.lidar_SE3_imu.as_matrix()
-        write_oxts(base / "oxts" / f"{seq}.txt", world_SE3_imu_to_oxts(imu, 49.0, 8.4, 110.0))
+        world_from_lidar = np.tile(np.eye(4), (FRAMES, 1, 1))
+        world_from_lidar[:, 0, 3] = 0.5 * np.arange(FRAMES)
+        imu = world_from_lidar @ calib.lidar_SE3_imu.as_matrix()
+        write_oxts(base / "oxts" / f"{seq}.txt", world_from_imu_to_oxts(imu, 49.0, 8.4, 110.0))
         rows = []
         for f in range(FRAMES):
             world = _frame_boxes(f, s)
-            boxes = transform_boxes(SE3.from_matrix(world_SE3_lidar[f]).inverse(), world)
-            _, share, _ = project_boxes(boxes, calib.cam_SE3_lidar, calib.P2)
+            boxes = transform_boxes(SE3.from_matrix(world_from_lidar[f]).inverse(), world)
+            _, share, _ = project_boxes(boxes, calib.cam_from_lidar, calib.P2)
             rows.append(
                 lidar_boxes_to_labels(
                     boxes, calib, [t[1] for t in TRACKS], [t[0] for t in TRACKS], f,
@@ -117,7 +117,7 @@ def world(tmp_path_factory: pytest.TempPathFactory, kitti_tracking: Path) -> dic
     tmp = tmp_path_factory.mktemp("hardset")
     root = build_root(tmp / "root", kitti_tracking)
     out = tmp / "hard"
-    make_hardset(root, out, SEQS, HardsetConfig(), seed=5, workers=1, progress=False)
+    make_hardset(TrackingRoot(root), out, HardsetConfig(), sequences=SEQS, seed=5, workers=1)
     return {"tmp": tmp, "root": root, "out": out}
 
 
@@ -236,7 +236,8 @@ def test_scans_hold_each_object_in_its_new_box_only(world: dict[str, Path]) -> N
 
 def test_synthetic_lidar_world(tmp_path: Path) -> None:
     root = synthesize(tmp_path / "synth", SynthConfig(n_seqs=1, n_frames=3, first_seq=16), seed=3)
-    manifest = make_hardset(root, tmp_path / "hard", ["0016"], HardsetConfig(), seed=1, progress=False)
+    manifest = make_hardset(TrackingRoot(root), tmp_path / "hard", HardsetConfig(), sequences=["0016"],
+                            seed=1)
     assert manifest["counts"]["targets"] > 0 and manifest["counts"]["scans"] == 3
     removed = check_scans(root, tmp_path / "hard", ["0016"], min_points=1)
     assert removed == manifest["counts"]["points_removed"] > 0
@@ -257,18 +258,27 @@ def test_real_kitti_scans(kitti_object: Path, tmp_path: Path) -> None:
         write_calib(base / "calib" / f"{seq}.txt", obj.calib(f))
         write_velodyne(base / "velodyne" / seq / "000000.bin", np.asarray(obj.read_scan(f)))
         seqs.append(seq)
-    manifest = make_hardset(tmp_path / "root", tmp_path / "hard", seqs, HardsetConfig(), seed=2,
-                            progress=False)
+    manifest = make_hardset(TrackingRoot(tmp_path / "root"), tmp_path / "hard", HardsetConfig(),
+                            sequences=seqs, seed=2)
     assert manifest["counts"]["points_in"] > 300_000
     removed = check_scans(tmp_path / "root", tmp_path / "hard", seqs, min_points=20)
     assert removed == manifest["counts"]["points_removed"] > 0
 
 
-def test_byte_identical_for_any_worker_count_and_per_seed(world: dict[str, Path]) -> None:
+def test_byte_identical_for_any_worker_count_and_per_seed(
+    world: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)  # a pool even for this small job
     tmp = world["tmp"]
-    make_hardset(world["root"], tmp / "w2", SEQS, HardsetConfig(), seed=5, workers=2, progress=False)
+    make_hardset(TrackingRoot(world["root"]), tmp / "w2", HardsetConfig(), sequences=SEQS, seed=5, workers=2)
     assert _files(tmp / "w2") == _files(world["out"])
-    make_hardset(world["root"], tmp / "s6", SEQS, HardsetConfig(), seed=6, workers=1, progress=False)
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        make_hardset(TrackingRoot(world["root"]), tmp / "dask", HardsetConfig(), sequences=SEQS, seed=5,
+                     scheduler=cluster.scheduler_address)
+    assert _files(tmp / "dask") == _files(world["out"])
+    make_hardset(TrackingRoot(world["root"]), tmp / "s6", HardsetConfig(), sequences=SEQS, seed=6, workers=1)
     csv = "perturbations.csv"
     assert (tmp / "s6" / csv).read_bytes() != (world["out"] / csv).read_bytes()
 
@@ -280,29 +290,39 @@ def test_rerun_resumes_and_refuses_other_options(world: dict[str, Path]) -> None
     kept = out / "training" / "velodyne" / "0016" / "000004.bin"
     gone.unlink()
     before = kept.stat().st_mtime_ns
-    make_hardset(world["root"], out, SEQS, HardsetConfig(), seed=5, workers=1, progress=False)
+    make_hardset(TrackingRoot(world["root"]), out, HardsetConfig(), sequences=SEQS, seed=5, workers=1)
     assert kept.stat().st_mtime_ns == before
     assert _files(out) == _files(world["out"])
     with pytest.raises(DftInputError, match="other options"):
-        make_hardset(world["root"], out, SEQS, HardsetConfig(max_trans=0.3), seed=5, progress=False)
+        make_hardset(TrackingRoot(world["root"]), out, HardsetConfig(max_trans=0.3), sequences=SEQS, seed=5)
+    stale = out / "training" / "velodyne" / "0016" / ".000001.bin.k2j4h5g6.tmp"  # left by a killed run
+    stale.write_bytes(b"x" * 64)
+    new = make_hardset(TrackingRoot(world["root"]), out, HardsetConfig(max_trans=0.3), sequences=SEQS, seed=5,
+                       overwrite=True)
+    assert new["options"]["max_trans"] == 0.3 and not stale.exists()
+    assert kept.stat().st_mtime_ns != before
+    assert (out / "perturbations.csv").read_bytes() != (world["out"] / "perturbations.csv").read_bytes()
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_bad_scan_names_its_file(world: dict[str, Path], workers: int) -> None:
+def test_bad_scan_names_its_file(
+    world: dict[str, Path], workers: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
     bad = world["tmp"] / f"bad_scan_root{workers}"
     shutil.copytree(world["root"], bad)
     scan = bad / "training" / "velodyne" / "0016" / "000001.bin"
     scan.write_bytes(scan.read_bytes()[:-3])
     out = world["tmp"] / f"bad_scan_out{workers}"
     with pytest.raises(DftInputError, match="000001.bin.*multiple of 16"):
-        make_hardset(bad, out, SEQS, HardsetConfig(), seed=5, workers=workers, progress=False)
+        make_hardset(TrackingRoot(bad), out, HardsetConfig(), sequences=SEQS, seed=5, workers=workers)
     assert not list(out.rglob("*.tmp"))
 
 
 def test_label_only_root_gives_the_same_labels(world: dict[str, Path], kitti_tracking: Path) -> None:
     tmp = world["tmp"]
     root = build_root(tmp / "labels_only_root", kitti_tracking, scans=False)
-    manifest = make_hardset(root, tmp / "labels_only", SEQS, HardsetConfig(), seed=5, progress=False)
+    manifest = make_hardset(TrackingRoot(root), tmp / "labels_only", HardsetConfig(), sequences=SEQS, seed=5)
     assert all(e["label_only"] and e["scans"] == 0 for e in manifest["sequences"].values())
     assert not (tmp / "labels_only" / "training" / "velodyne").exists()
     for name in ["perturbations.csv", *(f"training/label_02/{s}.txt" for s in SEQS)]:
@@ -311,7 +331,7 @@ def test_label_only_root_gives_the_same_labels(world: dict[str, Path], kitti_tra
 
 def test_flow_on_a_hard_set_is_the_perturbation_plus_the_original_motion(world: dict[str, Path]) -> None:
     flow_dir = world["tmp"] / "flow"
-    run_flow(world["out"], flow_dir, ["0016"], FlowConfig(box_margin=MARGIN), progress=False)
+    run_flow(TrackingRoot(world["out"]), flow_dir, FlowConfig(box_margin=MARGIN), sequences=["0016"])
     out = TrackingRoot(world["out"])
     labels, boxes, moved = _perturbed_boxes(world["root"], world["out"], "0016")
     checked = 0
@@ -378,7 +398,7 @@ def test_cli_writes_a_hard_set_and_reports_bad_input(world: dict[str, Path]) -> 
 
 def test_real_labels_label_only_keeps_every_row(kitti_tracking: Path, tmp_path: Path) -> None:
     seqs = ["0016", "0017"]
-    make_hardset(kitti_tracking, tmp_path, seqs, HardsetConfig(), seed=0, progress=False)
+    make_hardset(TrackingRoot(kitti_tracking), tmp_path, HardsetConfig(), sequences=seqs, seed=0)
     src, out = TrackingRoot(kitti_tracking), TrackingRoot(tmp_path)
     table = read_perturbations(tmp_path / "perturbations.csv")
     for seq in seqs:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 from dft_cli import info_cmd
-from test_kitti_root import make_root
+from helpers import make_root
 from typer.testing import CliRunner
 
 # The command as cli/main.py registers it, on an app of its own so that other commands play no part.

@@ -18,11 +18,11 @@ def test_all_real_calibs(kitti_tracking: Path) -> None:
         c = read_calib(p)
         assert c.P2.shape == (3, 4) and c.R_rect.shape == (3, 3) and c.Tr_velo_to_cam.shape == (3, 4)
         assert 700 < c.P2[0, 0] < 730  # focal length in pixels
-        r = c.cam_SE3_lidar[:3, :3]
+        r = c.cam_from_lidar[:3, :3]
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-4)
         # Lidar forward (+x) is camera forward (+z); lidar left (+y) is camera -x.
         assert r[2, 0] > 0.99 and r[0, 1] < -0.99
-        np.testing.assert_allclose(c.lidar_SE3_cam @ c.cam_SE3_lidar, np.eye(4), atol=1e-12)
+        np.testing.assert_allclose(c.lidar_from_cam @ c.cam_from_lidar, np.eye(4), atol=1e-12)
         assert not np.allclose(c.Tr_imu_to_velo[:, :3], 0)
 
 

@@ -17,13 +17,9 @@ from dft_data.kitti.labels import (
     LABEL_COLUMNS,
     OBJECT_COLUMNS,
     TRACKING_TYPES,
-    LabelRow,
-    iter_label_rows,
-    label_rows_to_frame,
     labels_to_lidar_boxes,
     lidar_boxes_to_labels,
     read_object_labels,
-    read_tracking_label_rows,
     read_tracking_labels,
     write_object_labels,
     write_tracking_labels,
@@ -75,21 +71,28 @@ def test_real_labels_round_trip(real_labels: dict[str, pd.DataFrame], tmp_path: 
 
 
 def test_first_line_values(kitti_tracking: Path) -> None:
-    row = read_tracking_label_rows(kitti_tracking / "label_02" / "0000.txt")[2]
-    assert row == LabelRow(frame=0, track_id=0, type="Van", truncated=0.0, occluded=0, alpha=-1.793451,
-                           x1=296.744956, y1=161.752147, x2=455.226042, y2=292.372804, h=2.0, w=1.823255,
-                           l=4.433886, x=-4.552284, y=1.858523, z=13.410495, ry=-2.115488)
-    assert row.location == (-4.552284, 1.858523, 13.410495)
-    assert row.dimensions == (2.0, 1.823255, 4.433886)
-    assert row.bbox == (296.744956, 161.752147, 455.226042, 292.372804)
+    row = read_tracking_labels(kitti_tracking / "label_02" / "0000.txt").iloc[2]
+    assert row.to_dict() == dict(frame=0, track_id=0, type="Van", truncated=0.0, occluded=0, alpha=-1.793451,
+                                 x1=296.744956, y1=161.752147, x2=455.226042, y2=292.372804, h=2.0,
+                                 w=1.823255, l=4.433886, x=-4.552284, y=1.858523, z=13.410495, ry=-2.115488)
+    assert tuple(row[["x", "y", "z"]]) == (-4.552284, 1.858523, 13.410495)
+    assert tuple(row[["h", "w", "l"]]) == (2.0, 1.823255, 4.433886)
+    assert tuple(row[["x1", "y1", "x2", "y2"]]) == (296.744956, 161.752147, 455.226042, 292.372804)
 
 
-def test_typed_records_round_trip(real_labels: dict[str, pd.DataFrame]) -> None:
+def test_column_types(real_labels: dict[str, pd.DataFrame], tmp_path: Path) -> None:
     df = real_labels["0013"]
-    rows = list(iter_label_rows(df))
-    assert len(rows) == len(df) and all(r.score is None for r in rows)
-    pd.testing.assert_frame_equal(label_rows_to_frame(rows), df)
-    assert list(label_rows_to_frame([]).columns) == LABEL_COLUMNS
+    assert list(df.columns) == LABEL_COLUMNS  # ground truth: no score column
+    ints = {"frame", "track_id", "occluded"}
+    for c in LABEL_COLUMNS:
+        if c == "type":
+            assert pd.api.types.is_string_dtype(df[c]), c
+        else:
+            assert df[c].dtype == (np.int64 if c in ints else np.float64), c
+    (tmp_path / "empty.txt").write_text("")
+    empty = read_tracking_labels(tmp_path / "empty.txt")
+    assert list(empty.columns) == LABEL_COLUMNS and len(empty) == 0
+    assert all(empty[c].dtype == df[c].dtype for c in LABEL_COLUMNS)
 
 
 def test_results_with_score(tmp_path: Path) -> None:
@@ -100,12 +103,10 @@ def test_results_with_score(tmp_path: Path) -> None:
     assert list(df.columns) == [*LABEL_COLUMNS, "score"]
     assert df["score"].tolist() == [0.875, 0.5]
     assert df["frame"].tolist() == [0, 3]
-    rows = list(iter_label_rows(df))
-    assert rows[1].type == "Pedestrian" and rows[1].score == 0.5
+    assert df.iloc[1]["type"] == "Pedestrian" and df.iloc[1]["score"] == 0.5
     write_tracking_labels(tmp_path / "again.txt", df)
     assert (tmp_path / "again.txt").read_text().splitlines()[0].split()[-1] == "0.875000"
     _assert_labels_close(read_tracking_labels(tmp_path / "again.txt"), df)
-    pd.testing.assert_frame_equal(label_rows_to_frame(rows), df)
 
 
 def test_empty_and_blank_lines(tmp_path: Path) -> None:
@@ -252,7 +253,7 @@ def test_lidar_boxes_to_labels_inverts_real_labels(
 
 def test_lidar_boxes_to_labels_hand_case(kitti_tracking: Path) -> None:
     calib = read_calib(kitti_tracking / "calib" / "0000.txt")
-    cam = calib.cam_SE3_lidar
+    cam = calib.cam_from_lidar
     # A 4 x 2 x 1.5 m car 20 m ahead, heading along +x (lidar): camera ry = -pi/2.
     box = np.array([[20.0, 0.0, -0.8, 4.0, 2.0, 1.5, 0.0]])
     df = lidar_boxes_to_labels(box, calib, "Car", [7], 3, scores=[0.9])

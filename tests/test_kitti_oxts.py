@@ -20,9 +20,9 @@ from dft_data.kitti.oxts import (
     inverse_mercator,
     lidar_poses,
     mercator,
-    oxts_to_world_SE3_imu,
+    oxts_to_world_from_imu,
     read_oxts,
-    world_SE3_imu_to_oxts,
+    world_from_imu_to_oxts,
     write_oxts,
 )
 
@@ -44,17 +44,17 @@ def _pose_sequence(n: int, seed: int) -> np.ndarray:
 
 def test_poses_oxts_poses_round_trip(tmp_path: Path) -> None:
     poses = _pose_sequence(80, 0)
-    oxts = world_SE3_imu_to_oxts(poses, *ORIGIN)
+    oxts = world_from_imu_to_oxts(poses, *ORIGIN)
     assert oxts.shape == (80, 30)
     write_oxts(tmp_path / "0003.txt", oxts)
     back_oxts = read_oxts(tmp_path / "0003.txt")
     np.testing.assert_array_equal(back_oxts, oxts)  # 17 significant digits: exact
-    back = oxts_to_world_SE3_imu(back_oxts, origin=ORIGIN)
+    back = oxts_to_world_from_imu(back_oxts, origin=ORIGIN)
     assert np.abs(back[:, :3, 3] - poses[:, :3, 3]).max() < 1e-6
     assert np.abs(back[:, :3, :3] - poses[:, :3, :3]).max() < 1e-12
     # The default origin (the first frame, 58 m away) shifts the world frame and changes the Mercator
     # scale cos(lat0) by ~1e-5 relative, so relative motion agrees to ~1e-5 of the distance travelled.
-    rel = oxts_to_world_SE3_imu(back_oxts)
+    rel = oxts_to_world_from_imu(back_oxts)
     np.testing.assert_allclose(rel[0, :3, 3], 0.0, atol=1e-12)
     for a, b in ((0, 1), (10, 40), (79, 3)):
         np.testing.assert_allclose(ego_motion(rel, a, b).as_matrix(), ego_motion(poses, a, b).as_matrix(),
@@ -72,7 +72,7 @@ def test_round_trip_property(lat0: float, lon0: float, alt0: float, xyz: tuple, 
     pose[:3, :3] = Rotation.from_euler("ZYX", ypr).as_matrix()
     pose[:3, 3] = xyz
     poses = np.stack([np.eye(4), pose])
-    back = oxts_to_world_SE3_imu(world_SE3_imu_to_oxts(poses, lat0, lon0, alt0), origin=(lat0, lon0, alt0))
+    back = oxts_to_world_from_imu(world_from_imu_to_oxts(poses, lat0, lon0, alt0), origin=(lat0, lon0, alt0))
     assert np.abs(back[:, :3, 3] - poses[:, :3, 3]).max() < 1e-6
     assert np.abs(back[:, :3, :3] - poses[:, :3, :3]).max() < 1e-9
 
@@ -103,7 +103,7 @@ def test_devkit_pose_known_answers() -> None:
     rows[2, 2] = alt0 + 2.5
     rows[1, F["yaw"]] = np.pi / 2
     rows[2, F["roll"]], rows[2, F["pitch"]], rows[2, F["yaw"]] = 0.1, -0.2, 0.3
-    poses = oxts_to_world_SE3_imu(rows)
+    poses = oxts_to_world_from_imu(rows)
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
     np.testing.assert_allclose(poses[1, :3, 3], [0.0, 10.0, 0.0], atol=1e-4)
     np.testing.assert_allclose(poses[2, :3, 3], [10.0, 0.0, 2.5], atol=1e-9)
@@ -120,7 +120,7 @@ def test_kinematic_fields() -> None:
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :3] = Rotation.from_euler("z", yaw[:, None]).as_matrix()
     poses[:, :3, 3] = pos
-    ox = world_SE3_imu_to_oxts(poses, *ORIGIN, dt=dt)
+    ox = world_from_imu_to_oxts(poses, *ORIGIN, dt=dt)
     mid = slice(2, n - 2)
     np.testing.assert_allclose(ox[mid, F["vf"]], speed, rtol=0.01)
     np.testing.assert_allclose(ox[mid, F["vl"]], 0.0, atol=0.2)
@@ -135,33 +135,33 @@ def test_kinematic_fields() -> None:
 def test_lidar_poses_and_ego_motion(kitti_tracking: Path) -> None:
     calib = read_calib(kitti_tracking / "calib" / "0000.txt")
     imu = _pose_sequence(20, 1)
-    oxts = world_SE3_imu_to_oxts(imu, *ORIGIN)
-    world_SE3_lidar = lidar_poses(oxts, calib, origin=ORIGIN)
-    lidar_SE3_imu = np.eye(4)
-    lidar_SE3_imu[:3, :] = calib.Tr_imu_to_velo
+    oxts = world_from_imu_to_oxts(imu, *ORIGIN)
+    world_from_lidar = lidar_poses(oxts, calib, origin=ORIGIN)
+    lidar_from_imu = np.eye(4)
+    lidar_from_imu[:3, :] = calib.Tr_imu_to_velo
     # A point in lidar coordinates of frame 5 lands at the world point the IMU pose says it should.
     p = np.array([12.0, -3.0, 0.5])
-    expected = imu[5] @ np.linalg.inv(lidar_SE3_imu) @ np.append(p, 1.0)
-    np.testing.assert_allclose(world_SE3_lidar[5] @ np.append(p, 1.0), expected, atol=1e-6)
+    expected = imu[5] @ np.linalg.inv(lidar_from_imu) @ np.append(p, 1.0)
+    np.testing.assert_allclose(world_from_lidar[5] @ np.append(p, 1.0), expected, atol=1e-6)
     # A static world point seen at t-1 maps into frame t's lidar coordinates.
     world_point = np.array([40.0, -55.0, 1.0, 1.0])
-    in_tm1 = np.linalg.solve(world_SE3_lidar[3], world_point)[:3]
-    in_t = np.linalg.solve(world_SE3_lidar[4], world_point)[:3]
-    motion = ego_motion(world_SE3_lidar, 3, 4)
+    in_tm1 = np.linalg.solve(world_from_lidar[3], world_point)[:3]
+    in_t = np.linalg.solve(world_from_lidar[4], world_point)[:3]
+    motion = ego_motion(world_from_lidar, 3, 4)
     np.testing.assert_allclose(motion.transform_from(in_tm1), in_t, atol=1e-9)
     # The real Tr_imu_to_velo is orthonormal to ~1e-8 only; SE3 inverts rigidly (by the transpose).
-    np.testing.assert_allclose(ego_motion(world_SE3_lidar, 7, 7).as_matrix(), np.eye(4), atol=1e-7)
-    chained = ego_motion(world_SE3_lidar, 1, 2) @ ego_motion(world_SE3_lidar, 0, 1)
-    np.testing.assert_allclose(chained.as_matrix(), ego_motion(world_SE3_lidar, 0, 2).as_matrix(), atol=1e-7)
+    np.testing.assert_allclose(ego_motion(world_from_lidar, 7, 7).as_matrix(), np.eye(4), atol=1e-7)
+    chained = ego_motion(world_from_lidar, 1, 2) @ ego_motion(world_from_lidar, 0, 1)
+    np.testing.assert_allclose(chained.as_matrix(), ego_motion(world_from_lidar, 0, 2).as_matrix(), atol=1e-7)
 
 
 def test_empty_and_single_frame(tmp_path: Path) -> None:
     (tmp_path / "e.txt").write_text("")
     assert read_oxts(tmp_path / "e.txt").shape == (0, 30)
-    assert oxts_to_world_SE3_imu(np.zeros((0, 30))).shape == (0, 4, 4)
-    one = world_SE3_imu_to_oxts(np.eye(4)[None], *ORIGIN)
+    assert oxts_to_world_from_imu(np.zeros((0, 30))).shape == (0, 4, 4)
+    one = world_from_imu_to_oxts(np.eye(4)[None], *ORIGIN)
     np.testing.assert_allclose(one[0, :3], ORIGIN, atol=1e-9)
-    np.testing.assert_allclose(oxts_to_world_SE3_imu(one), np.eye(4)[None], atol=1e-9)
+    np.testing.assert_allclose(oxts_to_world_from_imu(one), np.eye(4)[None], atol=1e-9)
 
 
 @pytest.mark.parametrize(

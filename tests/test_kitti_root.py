@@ -9,55 +9,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import REAL_CALIB, make_root
 
 from dft_data.errors import DftInputError
 from dft_data.kitti.calib import read_calib, write_calib
-from dft_data.kitti.labels import lidar_boxes_to_labels, read_tracking_labels, write_tracking_labels
-from dft_data.kitti.oxts import lidar_poses, world_SE3_imu_to_oxts, write_oxts
+from dft_data.kitti.labels import read_tracking_labels, write_tracking_labels
+from dft_data.kitti.oxts import lidar_poses
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.splits import write_seqmap
 from dft_data.kitti.validate import frame_ranges, validate_object_root, validate_tracking_root
 from dft_data.kitti.velodyne import read_velodyne, write_velodyne
 
-REAL_CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_tracking" / "calib" / "0000.txt"
 FRAMES = [154, 447, 233, 144, 314, 297, 270, 800, 390, 803, 294, 373, 78, 340, 106, 376, 209, 145, 339,
           1059, 837]
-
-
-def make_root(
-    base: Path, nested: bool = True, frames: dict[str, int] | None = None,
-    missing: dict[str, list[int]] | None = None, oxts: bool = True, seed: int = 0,
-) -> Path:
-    """A small KITTI tracking root: per sequence two tracked cars driving ahead and a DontCare row per
-    frame, 60-point scans (half on the cars, half on the ground), oxts of a straight 10 m/s drive and
-    the real calibration of sequence 0000."""
-    frames = frames if frames is not None else {"0000": 12, "0001": 10}
-    missing = missing or {}
-    part = base / "training" if nested else base
-    calib = read_calib(REAL_CALIB)
-    for si, (seq, n) in enumerate(frames.items()):
-        rng = np.random.default_rng([seed, si])
-        write_calib(part / "calib" / f"{seq}.txt", calib)
-        rows = []
-        for f in range(n):
-            boxes = np.array([[10.0 + 0.5 * f, 2.0, -0.9, 4.0, 1.8, 1.5, 0.02 * f],
-                              [20.0 - 0.3 * f, -3.0, -0.8, 4.2, 1.9, 1.6, np.pi]])
-            df = lidar_boxes_to_labels(boxes, calib, ["Car", "Van"], [0, 1], f)
-            dontcare = df.iloc[:1].assign(type="DontCare", track_id=-1, h=-1000.0, w=-1000.0, l=-1000.0,
-                                          x=-10.0, y=-1.0, z=-1.0, ry=-10.0, alpha=-10.0)
-            rows += [df, dontcare]
-            if f in missing.get(seq, []):
-                continue
-            on_cars = np.concatenate([b[:3] + rng.uniform(-0.4, 0.4, (15, 3)) for b in boxes])
-            background = np.column_stack([rng.uniform(-40, 40, (30, 2)), np.full(30, -1.75)])  # ground
-            pts = np.column_stack([np.vstack([on_cars, background]), rng.uniform(0, 1, 60)])
-            write_velodyne(part / "velodyne" / seq / f"{f:06d}.bin", pts)
-        write_tracking_labels(part / "label_02" / f"{seq}.txt", pd.concat(rows, ignore_index=True))
-        if oxts:
-            poses = np.tile(np.eye(4), (n, 1, 1))
-            poses[:, 0, 3] = np.arange(n) * 1.0
-            write_oxts(part / "oxts" / f"{seq}.txt", world_SE3_imu_to_oxts(poses, 49.0, 8.4, 110.0))
-    return base
 
 
 @pytest.mark.parametrize("nested", [True, False])
@@ -68,6 +32,9 @@ def test_synthetic_root(tmp_path: Path, nested: bool) -> None:
     assert root.sequences() == ["0000", "0001"]
     assert root.num_frames("0000") == 12 and root.num_frames("0001") == 10
     assert root.scan_frames("0001") == [0, 1, 2, 3, 6, 7, 8, 9]
+    # the pairs with both scans (frames 4 and 5 missing), by stride: counted by hand
+    assert root.scan_pairs("0001") == [0, 1, 2, 6, 7, 8]
+    assert root.scan_pairs("0001", 2) == [0, 1, 6, 7] and root.scan_pairs("0001", 3) == [0, 3, 6]
     assert root.missing_scans("0001") == [4, 5] and root.missing_scans("0000") == []
     scan = root.read_scan("0000", 3)
     assert scan.shape == (60, 4) and scan.dtype == np.float32

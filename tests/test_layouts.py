@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import SHARED_DATA
+from helpers import SHARED_DATA
 
 from dft_bench.eval.layouts import check_output_folder, resolve_tracker_files, select_tracker
 from dft_data.errors import DftInputError

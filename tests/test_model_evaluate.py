@@ -14,7 +14,7 @@ from dft_bench.model.evaluate import (  # noqa: E402
     average_precision,
     match_frame,
 )
-from dft_bench.trackers.common import Detections  # noqa: E402
+from dft_bench.records import Detections  # noqa: E402
 
 
 def test_average_precision_hand_cases() -> None:

@@ -142,7 +142,7 @@ def _cfg(steps: int, **train: object) -> Config:
 
 def test_a_few_steps_reduce_the_loss(tmp_path: Path) -> None:
     source = ToySource(1, SMALL)
-    result = train(_cfg(30), tmp_path / "run", source, progress=False)
+    result = train(_cfg(30), tmp_path / "run", source)
     h = result.history
     assert h.shape == (30, 4)
     assert h[-5:, 0].mean() < 0.7 * h[:5, 0].mean()
@@ -153,27 +153,27 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path) -> None:
 def test_resume_gives_identical_results(tmp_path: Path) -> None:
     source = ToySource(2, SMALL)
     cfg = _cfg(6)
-    whole = train(cfg, tmp_path / "a", source, progress=False)
-    first = train(cfg, tmp_path / "b", source, progress=False, stop_after=3)
+    whole = train(cfg, tmp_path / "a", source)
+    first = train(cfg, tmp_path / "b", source, stop_after=3)
     assert first.steps_run == 3 and not (tmp_path / "b" / WEIGHTS).exists()
-    second = train(cfg, tmp_path / "b", source, progress=False)
+    second = train(cfg, tmp_path / "b", source)
     assert second.steps_run == 3
     np.testing.assert_array_equal(whole.history, second.history)
     wa = torch.load(tmp_path / "a" / WEIGHTS, weights_only=True)
     wb = torch.load(tmp_path / "b" / WEIGHTS, weights_only=True)
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
     # a finished run is skipped
-    assert train(cfg, tmp_path / "b", source, progress=False).steps_run == 0
+    assert train(cfg, tmp_path / "b", source).steps_run == 0
     assert "optimizer" in torch.load(tmp_path / "b" / CHECKPOINT, weights_only=True)
 
 
 def test_a_different_config_in_the_same_folder_is_refused(tmp_path: Path) -> None:
     source = ToySource(1, SMALL)
-    train(_cfg(2), tmp_path / "r", source, progress=False)
+    train(_cfg(2), tmp_path / "r", source)
     from dft_data.errors import DftInputError
 
     with pytest.raises(DftInputError, match="different config"):
-        train(_cfg(4), tmp_path / "r", source, progress=False)
+        train(_cfg(4), tmp_path / "r", source)
 
 
 def test_cli_train_bad_config_is_one_line_exit_2(tmp_path: Path) -> None:

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dft_cli.main import app
-from test_simdets_fit import make_root, write_dets
+from helpers import make_label_root, write_dets
 from typer.testing import CliRunner
 
-from dft_bench.detections.compare import compare, length_hist, length_labels, miss_streaks
+from dft_bench.simdets_compare import compare, length_hist, length_labels, miss_streaks
 from dft_data.kitti import TrackingRoot
 
 runner = CliRunner()
@@ -47,7 +47,7 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> tuple[TrackingRoot, Path]
     tracks.append(
         {"id": 7, "type": "Pedestrian", "frames": range(40), "start": (9.0, 5.0), "v": (0.0, -0.05)}
     )
-    root = make_root(base / "root", tracks)
+    root = make_label_root(base / "root", tracks)
     write_dets(root, base / "real", "0000")
     return root, base
 

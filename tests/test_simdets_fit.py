@@ -8,10 +8,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
-from conftest import KITTI_TRACKING
 from dft_cli.main import app
+from helpers import KITTI_TRACKING, REAL_CALIB, make_label_root, write_dets
 from numpy.typing import NDArray
 from typer.testing import CliRunner
 
@@ -37,7 +36,7 @@ from dft_bench.detections.fit import (
     scale_of,
     tail_persistence,
 )
-from dft_bench.detections.model import QUANTILE_LEVELS, DetectorModel
+from dft_bench.detections.model import QUANTILE_LEVELS, AnchorOffset, DetectChain, DetectorModel
 from dft_bench.detections.simulator import Latent, _apply_errors
 from dft_data.errors import DftInputError
 from dft_data.kitti import (
@@ -45,65 +44,11 @@ from dft_data.kitti import (
     labels_to_lidar_boxes,
     lidar_boxes_to_labels,
     read_calib,
-    write_calib,
     write_tracking_labels,
 )
 
-CALIB = read_calib(KITTI_TRACKING / "calib" / "0000.txt")
+CALIB = read_calib(REAL_CALIB)
 runner = CliRunner()
-
-
-def make_root(path: Path, tracks: list[dict], seq: str = "0000", frames: int | None = None) -> TrackingRoot:
-    """A label-only KITTI tracking root: each track dict has id, type, frames, start (x, y) lidar,
-    velocity (m/frame), occluded; boxes of the type's usual size heading along +x."""
-    sizes = {
-        "Car": (4.0, 1.7, 1.5),
-        "Pedestrian": (0.8, 0.6, 1.75),
-        "Cyclist": (1.8, 0.6, 1.7),
-        "Van": (5.0, 2.0, 2.2),
-    }
-    rows = []
-    for t in tracks:
-        f = np.asarray(t["frames"])
-        x = t["start"][0] + t.get("v", (0.0, 0.0))[0] * f
-        y = t["start"][1] + t.get("v", (0.0, 0.0))[1] * f
-        ln, w, h = sizes[t["type"]]
-        boxes = np.column_stack(
-            [x, y, np.full(len(f), -1.73 + h / 2), np.full((len(f), 3), (ln, w, h)), np.zeros(len(f))]
-        )
-        rows.append(
-            lidar_boxes_to_labels(
-                boxes,
-                CALIB,
-                t["type"],
-                track_ids=np.full(len(f), t["id"]),
-                frames=f,
-                occluded=np.full(len(f), t.get("occluded", 0)),
-            )
-        )
-    lab = pd.concat(rows, ignore_index=True).sort_values(["frame", "track_id"], kind="stable")
-    if frames is not None and lab["frame"].max() < frames - 1:
-        # a DontCare row in the last frame fixes the sequence length
-        last = lab.iloc[[0]].assign(frame=frames - 1, type="DontCare", track_id=-1)
-        lab = pd.concat([lab, last], ignore_index=True)
-    write_tracking_labels(path / "training" / "label_02" / f"{seq}.txt", lab.reset_index(drop=True))
-    write_calib(path / "training" / "calib" / f"{seq}.txt", CALIB)
-    return TrackingRoot(path)
-
-
-def write_dets(
-    root: TrackingRoot, out: Path, seq: str, keep: dict[int, set[int]] | None = None, score: float = 5.0
-) -> None:
-    """Perfect detections (the labels with a score), only frames ``keep[track]`` of the tracks in ``keep``."""
-    lab = root.labels(seq)
-    lab = lab[lab["type"].isin(["Car", "Pedestrian", "Cyclist"])]
-    if keep is not None:
-        ok = [
-            keep.get(int(t), None) is None or int(f) in keep[int(t)]
-            for t, f in zip(lab["track_id"], lab["frame"], strict=True)
-        ]
-        lab = lab[ok]
-    write_tracking_labels(out / f"{seq}.txt", lab.assign(score=score, track_id=-1).reset_index(drop=True))
 
 
 def cell_of(model: DetectorModel, cls: str, x: float, occ: int = 0) -> tuple[int, int, int]:
@@ -111,36 +56,71 @@ def cell_of(model: DetectorModel, cls: str, x: float, occ: int = 0) -> tuple[int
 
 
 def test_hand_counted_chain(tmp_path: Path) -> None:
-    """A car detected in frames 0-4, missed 5-7, detected 8-9: stay 5/6, recover 1/3, first 1; the
-    shrinkage keeps a lone cell's own rates; the run-age factors count by hand."""
-    root = make_root(tmp_path / "root", [{"id": 1, "type": "Car", "frames": range(10), "start": (15.0, 2.0)}])
+    """A car detected in frames 0-4, missed 5-7, detected 8-9: first 1; the shrinkage gives every cell the
+    lone cell's rates; the fitted chain is the maximum of the hand-written likelihood."""
+    track = {"id": 1, "type": "Car", "frames": range(10), "start": (15.0, 2.0)}
+    root = make_label_root(tmp_path / "root", [track])
     write_dets(root, tmp_path / "dets", "0000", keep={1: {0, 1, 2, 3, 4, 8, 9}})
     m = fit_model(root, tmp_path / "dets", ["0000"])
     ch = m.classes["Car"].detect
     r, o, t = cell_of(m, "Car", 15.0)
-    assert ch.p_stay[r][o][t] == pytest.approx(5 / 6, abs=1e-4)
-    assert ch.p_recover[r][o][t] == pytest.approx(1 / 3, abs=1e-4)
-    assert ch.p_first[r][o][t] == pytest.approx(1.0)
-    # other cells shrink towards the class rate, which is the same here
-    assert ch.p_stay[0][3][1] == pytest.approx(5 / 6, abs=1e-4)
-    # recoveries after 1, 2, 3 misses (frames 6, 7, 8): 0, 0, 1, each expected 1/3; misses after 1 hit
-    # (frames 1, 9): 0, after 2 (frame 2): 0, after >= 3 (frames 3, 4, 5): 1, each expected 1/6;
-    # 5 pseudo-counts towards 1
-    e = 1 / 3
-    expected = [(0 + 5) / (e + 5), (0 + 5) / (e + 5), (1 + 5) / (e + 5), 1.0, 1.0, 1.0]
-    np.testing.assert_allclose(ch.recover_age_factor, expected, atol=1e-4)
-    m1 = 1 / 6
-    expected = [5 / (2 * m1 + 5), 5 / (m1 + 5), 6 / (3 * m1 + 5)]
-    np.testing.assert_allclose(ch.miss_age_factor, expected, atol=1e-4)
+    assert ch.p_first[r][o][t] == pytest.approx(1.0, abs=1e-4)
+    # other cells shrink towards the class rate, which is the lone cell's here
+    assert ch.p_stay[0][3][1] == pytest.approx(ch.p_stay[r][o][t], abs=1e-4)
+    assert ch.p_recover[0][3][1] == pytest.approx(ch.p_recover[r][o][t], abs=1e-4)
+    assert ch.miss_age_factor[-1] == 1.0 and ch.recover_age_factor[0] == 1.0
+    hits = [True] * 5 + [False] * 3 + [True] * 2
+
+    def loglik(chain: DetectChain) -> float:
+        return np.log(_chain_probability(hits, chain, (r, o, t)))
+
+    best = loglik(ch)
+    for field, delta in (("p_stay", 0.03), ("p_recover", 0.05), ("p_stay", -0.03), ("p_recover", -0.05)):
+        table = np.asarray(getattr(ch, field)) + delta
+        assert loglik(replace(ch, **{field: table.tolist()})) <= best + 1e-3
+    assert m.provenance["counts"]["Car"]["true_positives"] == 7
     counts = m.provenance["counts"]["Car"]
-    assert counts["true_positives"] == 7 and counts["false_positives"] == 0 and counts["labelled_rows"] == 10
+    assert counts["false_positives"] == 0 and counts["labelled_rows"] == 10
     assert m.provenance["sequences"] == ["0000"]
+
+
+def _chain_probability(hits: list[bool], ch: DetectChain, cell: tuple[int, int, int]) -> float:
+    """P(outcomes of one track (consecutive frames) | detected at least once) under a chain (independent
+    implementation: a loop over the frames, u integrated on a fine grid)."""
+    from scipy.special import expit
+
+    s = ch.detectability_sigma
+    u = np.linspace(-8.0, 8.0, 4001)
+    dens = np.exp(-0.5 * u**2)
+    dens /= dens.sum()
+    tables = (ch.p_first, ch.p_stay, ch.p_recover)
+    a = [float(conditional_logit(np.array([np.asarray(t)[cell]]), sk)[0])
+         for t, sk in zip(tables, s, strict=True)]
+
+    def path(states: list[bool]) -> np.ndarray:
+        p = np.ones_like(u)
+        age = 0
+        for i, d in enumerate(states):
+            to_end = len(states) - 1 - i
+            el, eh = (f[to_end] if to_end < len(f) else 1.0 for f in (ch.end_loss_factor, ch.end_hit_factor))
+            if i == 0:
+                q = expit(a[0] + s[0] * u) * eh
+            elif states[i - 1]:
+                q = 1 - (1 - expit(a[1] + s[1] * u)) * ch.miss_age_factor[min(age, 3) - 1] * el
+            else:
+                q = expit(a[2] + s[2] * u) * ch.recover_age_factor[min(age, 6) - 1] * eh
+            q = np.clip(q, 0.0, 1.0)
+            p = p * (q if d else 1 - q)
+            age = age + 1 if i > 0 and states[i - 1] == d else 1
+        return p
+
+    return float((path(hits) * dens).sum() / ((1 - path([False] * len(hits))) * dens).sum())
 
 
 def test_matching_rule_gates_and_neighbours(tmp_path: Path) -> None:
     """A car detection 1.5 m off matches (gate 2 m), 2.5 m off is a false positive; a car detection on a
     Van is a neighbour detection, not a false positive."""
-    root = make_root(
+    root = make_label_root(
         tmp_path / "root",
         [
             {"id": 1, "type": "Car", "frames": [0, 1], "start": (15.0, 2.0)},
@@ -176,7 +156,7 @@ def test_perfect_detector_gives_recall_one_and_no_false_positives(tmp_path: Path
     tracks.append(
         {"id": 9, "type": "Pedestrian", "frames": range(40), "start": (12.0, -4.0), "v": (0.0, 0.05)}
     )
-    root = make_root(tmp_path / "root", tracks)
+    root = make_label_root(tmp_path / "root", tracks)
     write_dets(root, tmp_path / "dets", "0000")
     m = fit_model(root, tmp_path / "dets", ["0000"])
     for cls in ("Car", "Pedestrian"):
@@ -215,7 +195,9 @@ def _known_model(base: DetectorModel) -> DetectorModel:
         p_first=np.full(shape, 0.8).tolist(),
         recover_age_factor=(1.0,) * 6,
         miss_age_factor=(1.0,) * 3,
-        detectability_sigma=0.0,
+        end_loss_factor=(1.0,) * 3,
+        end_hit_factor=(1.0,) * 3,
+        detectability_sigma=(0.0, 0.0, 0.0),
         p_hidden=tuple(0.0 for _ in det.p_hidden),
     )
     errors = replace(
@@ -247,14 +229,14 @@ def test_known_parameters_are_recovered(tmp_path: Path) -> None:
         {"id": i, "type": "Car", "frames": range(400), "start": (25 * np.cos(a), 25 * np.sin(a))}
         for i, a in enumerate(az)
     ]
-    root = make_root(tmp_path / "root", tracks)
+    root = make_label_root(tmp_path / "root", tracks)
     known = _known_model(bundled_model())
     write_simulated_detections(root, tmp_path / "sim", ["0000"], known, seed=5, ab3dmot=False)
     fitted = fit_model(root, tmp_path / "sim", ["0000"]).classes["Car"]
     r, o, t = cell_of(known, "Car", 25.0)
     assert fitted.detect.p_stay[r][o][t] == pytest.approx(0.9, abs=0.015)
     assert fitted.detect.p_recover[r][o][t] == pytest.approx(0.4, abs=0.04)
-    assert fitted.detect.detectability_sigma <= 0.25
+    assert np.abs(fitted.detect.detectability_sigma).max() <= 0.25
     np.testing.assert_allclose(fitted.detect.recover_age_factor, 1.0, atol=0.2)
     np.testing.assert_allclose(fitted.detect.miss_age_factor, 1.0, atol=0.15)
     qb = int(quality_bin(np.array([r]), np.array([o]), np.array([t]), np.array([True]))[0])  # 10 of 12 cars
@@ -346,7 +328,7 @@ def test_model_json_round_trip_and_bad_files(tmp_path: Path) -> None:
     assert model_to_dict(again) == model_to_dict(m)
     assert again == model_from_dict(json.loads((tmp_path / "m.json").read_text()))
     d = json.loads((tmp_path / "m.json").read_text())
-    assert d["version"] == 1 and set(d["classes"]) == {"Car", "Pedestrian", "Cyclist"}
+    assert d["version"] == 2 and set(d["classes"]) == {"Car", "Pedestrian", "Cyclist"}
     assert {"sequences", "counts", "command", "detections"} <= set(d["provenance"])
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -362,6 +344,25 @@ def test_model_json_round_trip_and_bad_files(tmp_path: Path) -> None:
     with pytest.raises(DftInputError, match="jitter: expected a number"):
         load_model(bad)
     d["classes"]["Car"]["fp"]["jitter"] = 0.1
+    good = d["classes"]["Car"]["fp"]["offset_by_type"]
+    d["classes"]["Car"]["fp"]["offset_by_type"] = {"Car": {"distance": [1.0]}}
+    bad.write_text(json.dumps(d))
+    with pytest.raises(DftInputError, match=r"offset_by_type\.Car: missing key 'bearing'"):
+        load_model(bad)
+    d["classes"]["Car"]["fp"]["offset_by_type"] = [1.0]
+    bad.write_text(json.dumps(d))
+    with pytest.raises(DftInputError, match="offset_by_type: expected an object"):
+        load_model(bad)
+    d["classes"]["Car"]["fp"]["offset_by_type"] = good
+    d["classes"]["Car"]["detect"]["detectability_sigma"] = 0.5
+    bad.write_text(json.dumps(d))
+    with pytest.raises(DftInputError, match="detectability_sigma: expected a list"):
+        load_model(bad)
+    d = json.loads((tmp_path / "m.json").read_text())
+    d["version"] = 1
+    bad.write_text(json.dumps(d))
+    with pytest.raises(DftInputError, match="version 1, this dft reads version 2"):
+        load_model(bad)
     d["version"] = 7
     bad.write_text(json.dumps(d))
     with pytest.raises(DftInputError, match="version"):
@@ -386,7 +387,7 @@ def test_cli_fit_simulate_and_bad_input(tmp_path: Path) -> None:
         {"id": i, "type": "Car", "frames": range(30), "start": (10.0 + 7 * i, 0.0), "v": (0.2, 0.0)}
         for i in range(3)
     ]
-    root = make_root(tmp_path / "root", tracks)
+    root = make_label_root(tmp_path / "root", tracks)
     write_dets(root, tmp_path / "dets", "0000", keep={0: set(range(0, 30, 2))})
     model = tmp_path / "model.json"
     r = runner.invoke(
@@ -457,7 +458,7 @@ def test_detector_reach_bounds_the_chain_and_the_simulation(tmp_path: Path) -> N
     """A car 30 m ahead detected in every frame and one 80 m ahead never: the reach is the detected car's
     forward distance, the far car counts as no hidden track, and simulated detections never come beyond the
     reach."""
-    root = make_root(
+    root = make_label_root(
         tmp_path / "root",
         [
             {"id": 1, "type": "Car", "frames": range(10), "start": (30.0, 2.0)},
@@ -489,22 +490,144 @@ def _recovery_by_miss_age(root: TrackingRoot, dets: Path) -> NDArray[np.float64]
     return got / n
 
 
-def test_fitted_chain_reproduces_recoveries_of_heterogeneous_tracks(tmp_path: Path) -> None:
-    """Known model with easy and hard tracks (detectability sigma 1) and no run-age effects: the hard tracks
-    recover more slowly, so the recovery rate falls with the miss age. The model fitted to its output
-    (detectability and run-age factors) simulates the same recovery rates by miss age."""
+def test_fitted_chain_of_heterogeneous_tracks_has_no_run_age_effects(tmp_path: Path) -> None:
+    """Known model with easy and hard tracks (detectability sigma 1) and no run-age effects, 24 cars x 300
+    frames through the simulator: the hard tracks recover more slowly, so the raw recovery rate falls with
+    the miss age; the joint fit gives that to the detectability (sigma about 1) and finds no run-age effect
+    (recovery factors about 1, where factors measured against the population tables fall with the age)."""
     az = np.linspace(-1.0, 1.0, 12)
     tracks = [
-        {"id": i, "type": "Car", "frames": range(400), "start": (25 * np.cos(a), 25 * np.sin(a))}
+        {"id": 12 * k + i, "type": "Car", "frames": range(300), "start": (r * np.cos(a), r * np.sin(a))}
+        for k, r in enumerate((25.0, 35.0))
         for i, a in enumerate(az)
     ]
-    root = make_root(tmp_path / "root", tracks)
+    root = make_label_root(tmp_path / "root", tracks)
     car = _known_model(bundled_model()).classes["Car"]
-    known = DetectorModel({"Car": replace(car, detect=replace(car.detect, detectability_sigma=1.0))}, {})
+    ones = (1.0, 1.0, 1.0)
+    known = DetectorModel({"Car": replace(car, detect=replace(car.detect, detectability_sigma=ones))}, {})
     write_simulated_detections(root, tmp_path / "sim", ["0000"], known, seed=7, ab3dmot=False)
-    fitted = fit_model(root, tmp_path / "sim", ["0000"])
-    write_simulated_detections(root, tmp_path / "again", ["0000"], fitted, seed=8, ab3dmot=False)
     first = _recovery_by_miss_age(root, tmp_path / "sim")
-    again = _recovery_by_miss_age(root, tmp_path / "again")
     assert first[0] > first[3] + 0.05
-    np.testing.assert_allclose(again, first, atol=0.06)
+    ch = fit_model(root, tmp_path / "sim", ["0000"]).classes["Car"].detect
+    np.testing.assert_allclose(ch.detectability_sigma, 1.0, atol=0.35)
+    assert np.mean(ch.recover_age_factor[1:]) == pytest.approx(1.0, abs=0.2)
+    assert np.mean(ch.miss_age_factor[:-1]) == pytest.approx(1.0, abs=0.2)
+    # (the 24 track ends hold too few events to pin the end factors; the known chain of 300 tracks does)
+
+
+def _simulate_chain(
+    rng: np.random.Generator, n_tracks: int, n_frames: int, load: tuple[float, float, float],
+    p: tuple[float, float, float], fm: tuple[float, ...], fr: tuple[float, ...], el: tuple[float, ...],
+    eh: tuple[float, ...],
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Rows (track, frame, detected) of tracks drawn from a known chain in one cell, detectability loadings
+    (start, stay, recover) (a loop over frames, independent of the simulator)."""
+    from scipy.special import expit
+
+    a = [float(conditional_logit(np.array([v]), sk)[0]) for v, sk in zip(p, load, strict=True)]
+    track, frame, hit = [], [], []
+    for k in range(n_tracks):
+        z = rng.standard_normal()
+        prev, age = None, 0
+        for f in range(n_frames):
+            to_end = n_frames - 1 - f
+            e_loss, e_hit = (e[to_end] if to_end < len(e) else 1.0 for e in (el, eh))
+            if prev is None:
+                q = expit(a[0] + load[0] * z) * e_hit
+            elif prev:
+                q = 1 - (1 - expit(a[1] + load[1] * z)) * fm[min(age, len(fm)) - 1] * e_loss
+            else:
+                q = expit(a[2] + load[2] * z) * fr[min(age, len(fr)) - 1] * e_hit
+            d = bool(rng.random() < min(max(q, 0.0), 1.0))
+            age = age + 1 if prev is not None and d == prev else 1
+            prev = d
+            track.append(k)
+            frame.append(f)
+            hit.append(d)
+    return np.asarray(track), np.asarray(frame), np.asarray(hit)
+
+
+def test_joint_chain_fit_recovers_a_known_chain() -> None:
+    """300 tracks x 100 frames from detectability loadings (start, stay, recover) (1, 1, 0.3) with run-age
+    effects (freshly re-acquired tracks lost 1.6 times as often, recovery after 2-3 misses 0.8 / 0.7 times
+    the first) and misses at the tracks' ends (loss 3 / 2 times as likely, starts and recoveries 0.3 / 0.7
+    times as likely in the last / second last frame): the
+    joint maximum-likelihood fit finds the loadings, the factors and the tables again; its likelihood is
+    the hand-written one."""
+    from dft_bench.detections.chain import chain_events, chain_log_likelihood, fit_chain_ml
+
+    fm, fr = (1.6, 1.2, 1.0), (1.0, 0.8, 0.7, 0.9, 1.0, 1.0)
+    el, eh = (3.0, 2.0, 1.0), (0.3, 0.7, 1.0)
+    load = (1.0, 1.0, 0.3)
+    t, f, h = _simulate_chain(np.random.default_rng(1), 300, 100, load, (0.8, 0.9, 0.4), fm, fr, el, eh)
+    seen = np.isin(t, np.unique(t[h]))
+    t, f, h = t[seen], f[seen], h[seen]
+    ev = chain_events(t, f, np.zeros((len(t), 3), dtype=np.int64), h)
+    counts = [h[ev_rows].mean() for ev_rows in _kind_rows(t, f, h)]
+    ml = fit_chain_ml(ev, tuple(np.full((1, 1, 1), c) for c in counts))
+    np.testing.assert_allclose(ml.sigma, load, atol=0.25)
+    np.testing.assert_allclose(ml.miss_age_factor, fm, rtol=0.1)
+    # slower recovery with the miss age trades against the spread of the recovery loading: a looser bound
+    np.testing.assert_allclose(ml.recover_age_factor[:3], fr[:3], rtol=0.2)
+    np.testing.assert_allclose(ml.end_loss_factor[:2], el[:2], rtol=0.2)
+    assert ml.end_hit_factor[0] == pytest.approx(eh[0], rel=0.2)
+    assert ml.end_hit_factor[1] == pytest.approx(eh[1], abs=0.35)  # about 70 recoveries: 2 standard errors
+    np.testing.assert_allclose([ml.p_first[0, 0, 0], ml.p_stay[0, 0, 0], ml.p_recover[0, 0, 0]],
+                               [0.8, 0.9, 0.4], atol=0.03)
+    # the likelihood of a few short tracks against the independent one
+    ch = replace(bundled_model().classes["Car"].detect, p_first=[[[0.7]]], p_stay=[[[0.85]]],
+                 p_recover=[[[0.35]]], miss_age_factor=fm, recover_age_factor=fr, end_loss_factor=el,
+                 end_hit_factor=eh,
+                 detectability_sigma=(0.8, 0.5, -0.3))
+    tracks = [[True, True, False, False, True], [False, True, True, True, False, False, False, True], [True]]
+    tt = np.concatenate([np.full(len(x), k) for k, x in enumerate(tracks)])
+    ff = np.concatenate([np.arange(len(x)) for x in tracks])
+    hh = np.concatenate(tracks)
+    ev = chain_events(tt, ff, np.zeros((len(tt), 3), dtype=np.int64), hh)
+    tables = (ch.p_first, ch.p_stay, ch.p_recover)
+    load = ch.detectability_sigma
+    logits = tuple(conditional_logit(np.asarray(x), sk) for x, sk in zip(tables, load, strict=True))
+    got = chain_log_likelihood(ev, logits, load, np.asarray(fm), np.asarray(fr), np.r_[el, eh])
+    want = sum(np.log(_chain_probability(x, ch, (0, 0, 0))) for x in tracks)
+    assert got == pytest.approx(want, abs=1e-3)
+
+
+def _kind_rows(t: NDArray, f: NDArray, h: NDArray) -> list[NDArray]:
+    """Rows of chain starts, rows after a detected row, rows after a missed row (rows sorted by track and
+    frame)."""
+    cont = np.r_[False, (t[1:] == t[:-1]) & (f[1:] == f[:-1] + 1)]
+    prev = np.r_[False, h[:-1]]
+    return [np.nonzero(~cont)[0], np.nonzero(cont & prev)[0], np.nonzero(cont & ~prev)[0]]
+
+
+def test_anchored_false_positive_offsets_by_anchor_type(tmp_path: Path) -> None:
+    """Known model: car false positives 1.0-1.5 m from pedestrians (people in groups) and 5-6 m from cars,
+    one frame each; 3 cars and 3 pedestrians 20 m apart x 300 frames. The fit gives each anchor type its own
+    offsets (the pooled ones mix both), and a type without enough samples falls back to the pooled ones."""
+    tracks = [
+        {"id": i, "type": typ, "frames": range(300), "start": (15.0 + 20.0 * (i % 3), y)}
+        for i, (typ, y) in enumerate([("Car", -10.0)] * 3 + [("Pedestrian", 10.0)] * 3)
+    ]
+    root = make_label_root(tmp_path / "root", tracks)
+    car = _known_model(bundled_model()).classes["Car"]
+    n_q = len(QUANTILE_LEVELS)
+    bearing = tuple(np.linspace(0.0, np.pi, n_q))
+    own = {
+        "Pedestrian": AnchorOffset(tuple(np.linspace(1.0, 1.5, n_q)), bearing, (0.0,) * n_q),
+        "Car": AnchorOffset(tuple(np.linspace(5.0, 6.0, n_q)), bearing, (0.0,) * n_q),
+    }
+    fp = replace(car.fp, birth_per_object={"Car": 0.3, "Pedestrian": 0.3}, birth_free=0.0, lifetime=(1.0,),
+                 offset_by_type=own)
+    known = DetectorModel({"Car": replace(car, fp=fp)}, {})
+    write_simulated_detections(root, tmp_path / "sim", ["0000"], known, seed=3, ab3dmot=False)
+    fitted = fit_model(root, tmp_path / "sim", ["0000"]).classes["Car"].fp
+    assert set(fitted.offset_by_type) == {"Car", "Pedestrian"}
+    mid = QUANTILE_LEVELS.index(0.5)
+    assert fitted.offset_by_type["Pedestrian"].distance[mid] == pytest.approx(1.25, abs=0.05)
+    assert fitted.offset_by_type["Car"].distance[mid] == pytest.approx(5.5, abs=0.1)
+    assert fitted.offset_distance[mid] > 2.0  # the pooled table mixes both
+    # a type with fewer than MIN_SAMPLES anchored tracks has no table of its own: the simulator pools
+    few = replace(fp, birth_per_object={"Car": 0.3, "Pedestrian": 0.02}, offset_by_type=own)
+    few_model = DetectorModel({"Car": replace(car, fp=few)}, {})
+    write_simulated_detections(root, tmp_path / "few", ["0000"], few_model, seed=3, ab3dmot=False)
+    assert set(fit_model(root, tmp_path / "few", ["0000"]).classes["Car"].fp.offset_by_type) == {"Car"}

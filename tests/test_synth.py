@@ -115,13 +115,13 @@ def test_sim_flow_moves_points_onto_the_next_frames_surfaces(root: Path) -> None
         sim = _sim(root, f"{seq:04d}", t)
         pts = tr.read_scan(f"{seq:04d}", t)[:, :3].astype(np.float64)
         moved = pts + sim["flow"]
-        pose = world.world_SE3_lidar[t + 1]
+        pose = world.world_from_lidar[t + 1]
         moved_w = moved @ pose[:3, :3].T + pose[:3, 3]
         stat = sim["track_id"] < 0
         d = static.compute_distance(o3d.core.Tensor(moved_w[stat].astype(np.float32))).numpy()
         assert np.all(d <= bound)
         # without their flow, points on surfaces facing the ego's motion are off by about the ego's step
-        step = np.linalg.norm(world.world_SE3_lidar[t + 1, :3, 3] - world.world_SE3_lidar[t, :3, 3])
+        step = np.linalg.norm(world.world_from_lidar[t + 1, :3, 3] - world.world_from_lidar[t, :3, 3])
         if step > 0.1:
             still = pts[stat] @ pose[:3, :3].T + pose[:3, 3]
             d_still = static.compute_distance(o3d.core.Tensor(still.astype(np.float32))).numpy()
@@ -130,7 +130,7 @@ def test_sim_flow_moves_points_onto_the_next_frames_surfaces(root: Path) -> None
             sel = sim["track_id"] == agent.track_id
             if not sel.any():
                 continue
-            v, tri = transform_mesh(agent.mesh, agent.world_SE3_box[t + 1])
+            v, tri = transform_mesh(agent.mesh, agent.world_from_box[t + 1])
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(tri.astype(np.uint32)))
             assert np.all(
@@ -185,9 +185,19 @@ def test_scans_look_like_an_hdl64(root: Path) -> None:
     assert abs(np.median(pts[near_ground, 2]) + CONFIG.mount_height_m) < 0.15
 
 
-def test_same_seed_same_bytes_whatever_the_workers(root: Path, tmp_path: Path) -> None:
+def test_same_seed_same_bytes_whatever_the_workers(
+    root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two pool workers (the pool forced on for this small job) and a Dask cluster write the same bytes,
+    manifest included."""
+    from dask.distributed import LocalCluster
+
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
     again = synthesize(tmp_path / "w2", CONFIG, SEED, workers=2)
     assert _tree_digest(again) == _tree_digest(root)
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        dask = synthesize(tmp_path / "dask", CONFIG, SEED, scheduler=cluster.scheduler_address)
+    assert _tree_digest(dask) == _tree_digest(root)
     other = synthesize(
         tmp_path / "s8", SynthConfig(n_seqs=1, n_frames=2, first_seq=16, azimuth_step_deg=0.4), 8
     )

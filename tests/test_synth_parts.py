@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,9 @@ from typer.testing import CliRunner
 
 from dft_data.errors import DftInputError
 from dft_data.geometry import project_boxes
-from dft_data.synth import SynthConfig, build_world, synthesize, template_calib
+from dft_data.kitti.root import TrackingRoot
+from dft_data.kitti.velodyne import write_velodyne
+from dft_data.synth import SynthConfig, build_world, synthesize, template_calib, writer
 from dft_data.synth.agents import Agent, poses_from_path
 from dft_data.synth.labels import frame_labels, lidar_boxes_at, occlusion_level, truncation_level
 from dft_data.synth.lidar import HDL64_ELEVATIONS_DEG, Scanner, beam_directions
@@ -22,7 +25,7 @@ from dft_data.synth.paths import Driving, drive, grid_route, route_path, with_st
 from dft_data.synth.scene import Ground, ground_mesh
 from dft_data.synth.shapes import object_mesh
 from dft_data.synth.world import SequenceWorld
-from dft_data.synth.writer import PARTIAL_DIR, SequenceJob, write_sequence
+from dft_data.synth.writer import PARTIAL_DIR
 
 
 def test_beam_pattern_is_an_hdl64() -> None:
@@ -114,11 +117,11 @@ def test_worlds_have_sharply_turning_visible_cars() -> None:
         best = 0.0
         for t in range(config.n_frames - 1):
             boxes, present = lidar_boxes_at(world, t)
-            _, _, visible = project_boxes(boxes, calib.cam_SE3_lidar, calib.P2)
+            _, _, visible = project_boxes(boxes, calib.cam_from_lidar, calib.P2)
             for i, a in enumerate(world.agents):
                 if a.kind != "Car" or not (visible[i] and present[i]):
                     continue
-                p0, p1 = a.world_SE3_box[t], a.world_SE3_box[t + 1]
+                p0, p1 = a.world_from_box[t], a.world_from_box[t + 1]
                 dyaw = np.arctan2(p1[1, 0], p1[0, 0]) - np.arctan2(p0[1, 0], p0[0, 0])
                 best = max(best, abs(np.degrees(np.angle(np.exp(1j * dyaw)))))
         assert best >= 2.5, (seq, best)  # >= 25 deg/s at 10 Hz
@@ -191,39 +194,87 @@ class _Interrupt(Exception):
     pass
 
 
-def test_rerun_resumes_an_interrupted_sequence_and_skips_finished_frames(tmp_path: Path) -> None:
+def test_rerun_resumes_an_interrupted_sequence_and_skips_finished_frames(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     config = SynthConfig(n_seqs=1, n_frames=4, azimuth_step_deg=1.0)
     clean = synthesize(tmp_path / "clean", config, 5)
     root = tmp_path / "resumed"
-    done = []
+    scans: list[Path] = []
 
-    def crash_after_two(n: int) -> None:
-        done.append(n)
-        if len(done) == 2:
+    def crash_on_the_third_scan(path: Path, points: np.ndarray) -> None:
+        if len(scans) == 2:
             raise _Interrupt
+        scans.append(path)
+        write_velodyne(path, points)
 
-    with pytest.raises(_Interrupt):
-        write_sequence(SequenceJob(str(root), 0, config, 5, 4), crash_after_two)
+    with monkeypatch.context() as m:
+        m.setattr(writer, "write_velodyne", crash_on_the_third_scan)
+        with pytest.raises(_Interrupt):
+            synthesize(root, config, 5)
     partial = sorted(p.name for p in (root / PARTIAL_DIR / "0000").iterdir())
     assert partial == ["000000.npz", "000001.npz"]
     assert not (root / "training" / "label_02" / "0000.txt").exists()
+    assert json.loads((root / "manifest.json").read_text())["complete"] is False
+    assert not writer.finished_root(root, config, 5)
     first = root / "training" / "velodyne" / "0000" / "000000.bin"
     stamp = first.stat().st_mtime_ns
+    stale = root / "training" / "sim_flow" / "0000" / ".000002.npz.ugo02l12.tmp"  # left by a killed run
+    stale.write_bytes(b"half a file")
     synthesize(root, config, 5)
-    assert first.stat().st_mtime_ns == stamp
+    assert first.stat().st_mtime_ns == stamp and not stale.exists()
     assert _digest(root) == _digest(clean)
     # a finished root is left alone
+    assert writer.finished_root(root, config, 5) and not writer.finished_root(root, config, 6)
     label = root / "training" / "label_02" / "0000.txt"
     stamp = label.stat().st_mtime_ns
     synthesize(root, config, 5)
     assert label.stat().st_mtime_ns == stamp
     assert not (root / PARTIAL_DIR).exists()
-    # another seed or other options never mix into it
-    with pytest.raises(DftInputError, match="other options or seed"):
-        synthesize(root, config, 6)
-    with pytest.raises(DftInputError, match="other options or seed"):
-        synthesize(root, SynthConfig(n_seqs=1, n_frames=4, azimuth_step_deg=2.0), 5)
     assert _digest(root) == _digest(clean)
+
+
+def test_rerun_with_other_options_is_refused_unless_overwrite(tmp_path: Path) -> None:
+    config = SynthConfig(n_seqs=2, n_frames=2, azimuth_step_deg=2.0)
+    root = synthesize(tmp_path / "root", config, 5)
+    before = _digest(root)
+    with pytest.raises(DftInputError, match=r"manifest.json: written with other options \(seed 5 -> 6\)"):
+        synthesize(root, config, 6)
+    with pytest.raises(DftInputError, match="azimuth_step_deg 2.0 -> 3.0"):
+        synthesize(root, SynthConfig(n_seqs=2, n_frames=2, azimuth_step_deg=3.0), 5)
+    assert _digest(root) == before
+    # --overwrite: a root of the new options only (sequence 0001 of the old run is gone)
+    one = SynthConfig(n_seqs=1, n_frames=2, azimuth_step_deg=2.0)
+    synthesize(root, one, 6, overwrite=True)
+    assert _digest(root) == _digest(synthesize(tmp_path / "fresh", one, 6))
+    assert TrackingRoot(root).sequences() == ["0000"]
+
+
+def test_overwrite_removes_the_frames_of_a_half_written_sequence(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    old = SynthConfig(n_seqs=2, n_frames=3, azimuth_step_deg=2.0)
+    root = tmp_path / "root"
+    scans: list[Path] = []
+
+    def crash_on_the_fifth_scan(path: Path, points: np.ndarray) -> None:
+        if len(scans) == 4:
+            raise _Interrupt
+        scans.append(path)
+        write_velodyne(path, points)
+
+    with monkeypatch.context() as m:
+        m.setattr(writer, "write_velodyne", crash_on_the_fifth_scan)
+        with pytest.raises(_Interrupt):
+            synthesize(root, old, 5)
+    half = root / "training" / "velodyne" / "0001" / "000000.bin"
+    assert half.is_file() and (root / PARTIAL_DIR / "0001" / "000000.npz").is_file()
+    assert sorted(json.loads((root / "manifest.json").read_text())["units"]) == ["0000"]
+    # other options and --overwrite: sequence 0001, never finished, leaves nothing behind
+    new = SynthConfig(n_seqs=1, n_frames=2, azimuth_step_deg=2.0)
+    synthesize(root, new, 6, overwrite=True)
+    assert _digest(root) == _digest(synthesize(tmp_path / "fresh", new, 6))
+    assert not half.exists() and TrackingRoot(root).sequences() == ["0000"]
 
 
 def test_config_rejects_nonsense() -> None:
@@ -263,6 +314,14 @@ def test_cli_writes_a_root_and_reports_bad_input(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert (out / "training" / "label_02" / "0000.txt").exists()
     assert (out / "training" / "velodyne" / "0000" / "000001.bin").exists()
+    args = ["synth", str(out), "--num-seqs", "1", "--frames", "2", "--azimuth-step", "1.5",
+            "--pedestrians", "2", "--no-progress"]
+    refused = runner.invoke(app, [*args, "--seed", "4"], env={"COLUMNS": "300"})
+    assert refused.exit_code == 2 and len(refused.output.strip().splitlines()) == 1
+    assert "manifest.json" in refused.output and "seed 3 -> 4" in refused.output
+    replaced = runner.invoke(app, [*args, "--seed", "4", "--overwrite", "--workers", "2"])
+    assert replaced.exit_code == 0, replaced.output
+    assert json.loads((out / "manifest.json").read_text())["options"]["seed"] == 4
     bad = runner.invoke(
         app, ["synth", str(tmp_path / "x"), "--from-labels", str(tmp_path / "nowhere"), "--no-progress"]
     )

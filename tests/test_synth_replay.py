@@ -15,7 +15,8 @@ from dft_data.kitti.labels import labels_to_lidar_boxes, read_tracking_labels
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.validate import validate_tracking_root
 from dft_data.synth import SynthConfig, synthesize
-from dft_data.synth.replay import replay_labels, replay_sources
+from dft_data.synth.replay import replay_sources
+from dft_data.synth.writer import replay_labels
 
 CONFIG = SynthConfig(azimuth_step_deg=0.8)
 FRAMES = 4
@@ -47,7 +48,7 @@ def test_replay_writes_the_real_labels_and_calibs(replayed: Path, kitti_tracking
         real = real[real["frame"] < FRAMES].reset_index(drop=True)
         pd.testing.assert_frame_equal(tr.labels(seq), real, atol=1e-6)
         a, b = tr.calib(seq), read_calib(kitti_tracking / "calib" / f"{seq}.txt")
-        np.testing.assert_array_equal(a.cam_SE3_lidar, b.cam_SE3_lidar)
+        np.testing.assert_array_equal(a.cam_from_lidar, b.cam_from_lidar)
         assert "Tr_velo_cam " in tr.calib_path(seq).read_text()
         assert tr.scan_frames(seq) == list(range(FRAMES))
 

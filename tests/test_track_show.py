@@ -12,11 +12,11 @@ import pytest
 import trackeval
 import typer
 from dft_cli import viz_cmd
+from helpers import build_world
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from PIL import Image
-from test_flow_world import build_world
 from typer.testing import CliRunner
 
 from dft_bench.viz.draw import View, choose_view, draw_bev, draw_image, track_colour
@@ -215,7 +215,7 @@ def test_camera_overlay_draws_the_projected_boxes(scene: Path) -> None:
     rects = [p for p in ax.patches if isinstance(p, Rectangle)]
     rows = show.trk_rows(12)
     calib = show.calib
-    xyxy, _, visible = project_boxes(show.trk_boxes[rows], calib.cam_SE3_lidar, calib.P2, (1242, 375))
+    xyxy, _, visible = project_boxes(show.trk_boxes[rows], calib.cam_from_lidar, calib.P2, (1242, 375))
     for b, vis, r in zip(xyxy, visible, rows, strict=True):
         colour = track_colour(str(show.trk.type[r]), int(show.trk.track_id[r]))
         hits = [p for p in rects if np.allclose(p.get_edgecolor(), colour) and np.allclose(p.get_xy(), b[:2])]

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dft_bench.records import Detections, FrameInput, GroundTruth, TrackOutput
 from dft_bench.trackers.ab3dmot import (
     AB3DMOT,
-    NOMINAL_CAM_SE3_LIDAR,
+    NOMINAL_CAM_FROM_LIDAR,
     AB3DMOTConfig,
     ab3dmot_match,
     camera_motion,
@@ -18,7 +19,7 @@ from dft_bench.trackers.ab3dmot import (
     orientation_correction,
     within_range,
 )
-from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput, associate
+from dft_bench.trackers.common import associate
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker, kabsch_yaw, transform_boxes_by_flow
 from dft_bench.trackers.flow_sources import IcpFlow, OracleFlow
 from dft_bench.trackers.translation import TranslationTracker
@@ -282,7 +283,7 @@ def test_ego_compensation_hand_computed() -> None:
     """A quarter turn of the ego about lidar +z, in the nominal camera frame: a state at camera (0, 0, 1)
     (lidar (1, 0, 0)) heading +x lidar (ry = -pi/2) moving 1 m/frame forward ends at camera (-1, 0, 0)
     with ry = -pi, moving along camera -x; position-only compensation moves the position alone."""
-    motion = camera_motion(NOMINAL_CAM_SE3_LIDAR, SE3.from_yaw(np.pi / 2, [0.0, 0.0, 0.0]))
+    motion = camera_motion(NOMINAL_CAM_FROM_LIDAR, SE3.from_yaw(np.pi / 2, [0.0, 0.0, 0.0]))
     x = np.zeros((1, 10))
     x[0, :7] = [0.0, 0.0, 1.0, -np.pi / 2, 4.0, 1.8, 1.6]
     x[0, 7:10] = [0.0, 0.0, 1.0]

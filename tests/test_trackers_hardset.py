@@ -21,7 +21,7 @@ def scores(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, dict
     cfg = SynthConfig(n_seqs=1, n_frames=30, azimuth_step_deg=0.5, n_moving_cars=10, n_parked_cars=6,
                       n_pedestrians=10, n_cyclists=3)
     synthesize(base / "val", cfg, seed=1)
-    make_hardset(base / "val", base / "hard", ["0000"], HardsetConfig(), seed=0, progress=False)
+    make_hardset(TrackingRoot(base / "val"), base / "hard", HardsetConfig(), sequences=["0000"], seed=0)
     out = {}
     for name in ("val", "hard"):
         root = TrackingRoot(base / name)

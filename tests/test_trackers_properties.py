@@ -8,8 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dft_bench.trackers.common import Detections as Dets
-from dft_bench.trackers.common import FrameInput, associate
+from dft_bench.records import Detections as Dets
+from dft_bench.records import FrameInput
+from dft_bench.trackers.common import associate
 from dft_bench.trackers.detflowtrack import kabsch_yaw
 from dft_bench.trackers.flow_sources import IcpFlow
 from dft_bench.trackers.flow_tracker import in_box_points

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dft_cli.main import app
-from test_flow_world import OBJECTS, build_world
+from helpers import OBJECTS, build_world
 from typer.testing import CliRunner
 
 from dft_bench.trackers.runner import TrackerSpec, parse_tracker_key, run_tracker

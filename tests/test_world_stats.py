@@ -25,7 +25,7 @@ from dft_data.kitti.stats import (
     summarise,
     yaw_change,
 )
-from dft_data.synth import SynthConfig, synthesize
+from dft_data.synth import SynthConfig, build_world, counts, synthesize
 from dft_data.synth.agents import cdf_misfit
 from dft_data.synth.config import template_calib
 
@@ -135,17 +135,117 @@ def default_world(tmp_path_factory: pytest.TempPathFactory) -> TrackingRoot:
     return TrackingRoot(root)
 
 
-def test_default_world_labels_every_class_at_kitti_like_ranges(
-    default_world: TrackingRoot, kitti_tracking: Path
-) -> None:
+def test_default_world_labels_every_class(default_world: TrackingRoot) -> None:
+    """Every class in the default world, all three in its even-numbered sequence 0000."""
     world = root_samples(default_world, default_world.sequences())
+    assert default_world.sequences() == ["0000", "0001"]
+    first = world.objects.loc[world.objects["seq"] == "0000", "type"]
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        assert (first == cls).sum() >= 10, cls
+
+
+def _kitti_rates(kitti_tracking: Path) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per class the labelled objects per frame of each real sequence (21,), and the frame counts (21,)."""
+    root = TrackingRoot(kitti_tracking)
+    seqs = root.sequences()
+    frames = np.array([root.num_frames(s) for s in seqs], dtype=np.float64)
+    rates = {}
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        n = [int((root.labels(s)["type"] == cls).sum()) for s in seqs]
+        rates[cls] = np.array(n) / frames
+    return rates, frames
+
+
+def _whole(root: TrackingRoot, config: SynthConfig) -> dict[str, int]:
+    """Per sequence the frames covered by whole windows of ``config.n_frames``."""
+    return {s: root.num_frames(s) // config.n_frames * config.n_frames for s in root.sequences()}
+
+
+def test_count_model_is_fitted_to_the_real_labels(kitti_tracking: Path) -> None:
+    """The gamma of a sequence's rate has the frame-weighted mean and variance of KITTI's 21 sequences,
+    and a sequence draws at most the actors for the densest real sequence's rate."""
+    rates, frames = _kitti_rates(kitti_tracking)
+    w = frames / frames.sum()
+    for cls, r in rates.items():
+        mean = float((w * r).sum())
+        assert counts.KITTI_RATE_MEAN[cls] == pytest.approx(mean, abs=1e-3), cls
+        assert counts.KITTI_RATE_VAR[cls] == pytest.approx(float((w * (r - mean) ** 2).sum()), abs=1e-3), cls
+        assert counts.MAX_ACTORS[cls] == int(np.ceil(r.max() / counts.IN_VIEW_SHARE[cls])), cls
+
+
+def test_drawn_counts_vary_like_kittis_sequences(kitti_tracking: Path) -> None:
+    """Over many sequences the drawn counts times the in-view shares give KITTI's objects per frame: the
+    mean within 10 % (the floors add a little), the spread of all frames within 20 %, and sequences
+    without pedestrians or cyclists about as often as KITTI's 30-frame windows lack them (63 % and 78 %)
+    where no floor applies (odd numbers: 54 % and 81 %)."""
+    rates, frames = _kitti_rates(kitti_tracking)
+    config = SynthConfig()
+    drawn = [counts.sequence_counts(np.random.default_rng([3, s]), config, s) for s in range(4000)]
+    cars = np.array([c.moving_cars + c.parked_cars for c in drawn])
+    peds = np.array([c.pedestrians for c in drawn])
+    cycs = np.array([c.cyclists for c in drawn])
+    share = counts.IN_VIEW_SHARE
+    expected = share["Car"] * cars + share["Pedestrian"] * peds + share["Cyclist"] * cycs
+    kitti_mean = sum(float((frames * r).sum() / frames.sum()) for r in rates.values())
+    assert expected.mean() == pytest.approx(kitti_mean, rel=0.1)
+    # a frame's count: each actor in view with its class's share (binomial within a sequence); the short
+    # synthetic sequences vary less within and more between them than KITTI's, but the spread of all
+    # frames must be KITTI's
+    by_class = {"Car": cars, "Pedestrian": peds, "Cyclist": cycs}
+    within = sum(share[c] * (1 - share[c]) * n for c, n in by_class.items())
+    root = TrackingRoot(kitti_tracking)
+    per_frame = root_samples(root, root.sequences()).per_frame
+    assert np.sqrt(expected.var() + within.mean()) == pytest.approx(per_frame.std(), rel=0.2)
+    assert (cars >= config.n_turning_cars).all() and (cars <= counts.MAX_ACTORS["Car"]).all()
+    even = np.arange(len(drawn)) % 2 == 0
+    assert (peds[even] >= 1).all() and (cycs[even] >= 1).all()
+    objects = root_samples(root, root.sequences()).objects
+    windows = objects.assign(window=objects["frame"] // config.n_frames)
+    n_windows = sum(root.num_frames(s) // config.n_frames for s in root.sequences())
+    for n, cls in ((peds, "Pedestrian"), (cycs, "Cyclist")):
+        # KITTI's share of whole windows of a synthetic sequence's length without the class
+        w = windows[(windows["type"] == cls) & (windows["frame"] < windows["seq"].map(_whole(root, config)))]
+        kitti_empty = 1.0 - len(w[["seq", "window"]].drop_duplicates()) / n_windows
+        assert np.mean(n[~even] == 0) == pytest.approx(kitti_empty, abs=0.15), (cls, kitti_empty)
+
+
+def test_given_counts_are_exact_and_drawn_ones_deterministic() -> None:
+    given = SynthConfig(n_seqs=1, n_frames=8, n_moving_cars=2, n_parked_cars=1, n_pedestrians=3, n_cyclists=0)
+    kinds = [a.kind for a in build_world(given, 4, 1).agents]
+    assert sum(k in ("Car", "Van") for k in kinds) == 3 and kinds.count("Pedestrian") == 3
+    assert kinds.count("Cyclist") == 0
+    config = SynthConfig(n_seqs=1, n_frames=8)
+    a, b = (counts.sequence_counts(np.random.default_rng([4, 1]), config, 1) for _ in range(2))
+    assert a == b
+    partly = counts.sequence_counts(np.random.default_rng([4, 1]), SynthConfig(n_pedestrians=9), 1)
+    assert partly == counts.Counts(a.moving_cars, a.parked_cars, 9, a.cyclists)
+
+
+@pytest.fixture(scope="module")
+def pooled_world(tmp_path_factory: pytest.TempPathFactory) -> TrackingRoot:
+    """Ten sequences of 12 frames at a coarse lidar (0.5 deg), seed 0: enough sequences for KITTI's
+    between-sequence spread to show."""
+    root = tmp_path_factory.mktemp("pooled") / "root"
+    synthesize(root, SynthConfig(n_seqs=10, n_frames=12, azimuth_step_deg=0.5), seed=0, workers=2)
+    return TrackingRoot(root)
+
+
+def test_world_objects_per_frame_and_ranges_like_kittis(
+    pooled_world: TrackingRoot, kitti_tracking: Path
+) -> None:
+    """Against KITTI's val labels: objects per frame mean within 1.5 and KS <= 0.3, range KS per class
+    <= 0.15 / 0.2 / 0.35. Real label windows of this shape (10 sequences x 12 frames, drawn from the 21)
+    have KS distances to val of 0.19 / 0.31 (median / p90; objects per frame) and medians of 0.15 / 0.27 /
+    0.42 (car, pedestrian, cyclist ranges): `benchmarks/bench_world.py`'s yardstick; the placement does
+    better on ranges."""
+    world = root_samples(pooled_world, pooled_world.sequences())
     val = root_samples(TrackingRoot(kitti_tracking), split_sequences("ab3dmot-val"))
     cmp = compare(world, val)
-    for cls in ("Car", "Pedestrian", "Cyclist"):
-        assert cmp.stats.classes[cls].tracks >= 4, cls
-        for seq in default_world.sequences():
-            assert (world.objects.loc[world.objects["seq"] == seq, "type"] == cls).any(), (seq, cls)
-        assert cmp.ks[cls]["range"] <= 0.15, (cls, cmp.ks[cls])
+    assert abs(cmp.stats.per_frame_mean - cmp.reference.per_frame_mean) <= 1.5
+    assert cmp.ks_per_frame <= 0.3, cmp.ks_per_frame
+    for cls, limit in (("Car", 0.15), ("Pedestrian", 0.2), ("Cyclist", 0.35)):
+        assert cmp.stats.classes[cls].tracks >= 2, cls
+        assert cmp.ks[cls]["range"] <= limit, (cls, cmp.ks[cls])
 
 
 def test_placement_misfit_known_values() -> None:

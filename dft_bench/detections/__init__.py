@@ -1,6 +1,7 @@
 """Detection sources (KITTI result / AB3DMOT files), matching to the ground truth, the fitted detector
 model and the simulator drawing from it."""
 
+from dft_bench.detections.batch import write_simulated_detections
 from dft_bench.detections.fit import FitConfig, fit_model
 from dft_bench.detections.matching import ClassMatch, SequenceMatch, match_class, match_sequence
 from dft_bench.detections.model import (
@@ -12,7 +13,7 @@ from dft_bench.detections.model import (
     model_to_dict,
     save_model,
 )
-from dft_bench.detections.simulator import simulate_sequence, write_simulated_detections
+from dft_bench.detections.simulator import simulate_sequence
 from dft_bench.detections.sources import (
     DETECTED_CLASSES,
     detection_format,

@@ -4,12 +4,14 @@ quantile, smoothed:
 
 - chain probabilities of a cell (range x occlusion x truncated) shrink towards the (range x truncated)
   estimate, that towards the range bin's, that towards the class's, each with :data:`PSEUDO` pseudo-counts;
-  the chain is counted on the tracks detected at least once; ``recover_age_factor`` [miss age 1, ..., >= 6]
-  is recoveries observed / predicted by ``p_recover``, ``miss_age_factor`` [hit age 1, 2, >= 3] misses
-  observed / predicted by ``1 - p_stay`` (5 pseudo-counts towards 1 each); ``p_hidden`` (per range
-  bin of a track's nearest frame) is the never-detected tracks beyond what that chain predicts,
-  (N_never - E_never) / (N - E_never), clipped to [0, 1]; ``detectability_sigma`` maximises the tracks'
-  marginal likelihood (Gauss-Hermite over u) on a grid, the tables fixed as population averages;
+  the chain is counted on the tracks detected at least once, these counts giving each table's cell
+  pattern; ``detectability_sigma``, the run-age factors (``recover_age_factor`` [miss age 1, ..., >= 6],
+  ``miss_age_factor`` [hit age 1, 2, >= 3]), the end factors [frames to a segment's end 0, 1, 2] and each
+  table's level are then fitted jointly by maximum
+  likelihood with the tracks' latent detectability integrated out
+  (:func:`dft_bench.detections.chain.fit_chain_ml`); ``points_factor`` is observed / predicted counts by
+  points bin; ``p_hidden`` (per range bin of a track's nearest frame) is the never-detected tracks beyond
+  what the fitted chain predicts, (N_never - E_never) / (N - E_never), clipped to [0, 1];
   ``max_forward``, the detector's reach, is the largest forward coordinate of a true positive's labelled box
   over all classes (the farthest labelled box's when there is none); the chain is counted on the rows
   within it;
@@ -24,7 +26,8 @@ quantile, smoothed:
   :data:`MIN_SAMPLES` lag-1 pairs);
 - false-positive tracks link a class's false positives of consecutive frames (Hungarian, BEV centre gate
   :data:`LINK_GATES`); a track is anchored to the labelled object (any type) nearest its first detection
-  when within ``anchor_radius``.
+  when within ``anchor_radius``; its offset quantiles are per anchor type for the types with at least
+  :data:`MIN_SAMPLES` anchored tracks, pooled for the others.
 """
 
 from __future__ import annotations
@@ -37,8 +40,18 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from scipy.special import expit, ndtr, ndtri
+from scipy.special import ndtr, ndtri
 
+from dft_bench.detections.chain import (
+    GH_W,
+    GH_X,
+    ChainEvents,
+    ChainFit,
+    all_miss_log,
+    chain_events,
+    conditional_logit,
+    fit_chain_ml,
+)
 from dft_bench.detections.matching import (
     FP,
     GATES,
@@ -53,6 +66,7 @@ from dft_bench.detections.model import (
     LIFETIME_BINS,
     MODEL_VERSION,
     QUANTILE_LEVELS,
+    AnchorOffset,
     ClassModel,
     DetectChain,
     DetectorModel,
@@ -69,10 +83,6 @@ from dft_data.geometry import points_in_boxes, wrap_angle
 from dft_data.kitti import TrackingRoot
 
 PSEUDO = 3.0
-#: Miss ages (frames missed so far: 1, ..., >= 6) with their own recovery factor.
-MISS_AGES = 6
-#: Hit ages (frames detected so far: 1, 2, >= 3) with their own miss factor.
-HIT_AGES = 3
 #: Quality levels of the error and score tables: clear, occluded, truncated, each seen with one face or two.
 QUALITY_LEVELS = 6
 #: Two faces of a box are in view when the sensor's ray is more than 15 degrees off both box axes:
@@ -182,27 +192,8 @@ def _transitions(rows: _Rows) -> tuple[NDArray, NDArray, NDArray]:
     return order[~cont], order[cont & prev_det], order[cont & ~prev_det]
 
 
-def run_age(rows: _Rows) -> NDArray[np.int64]:
-    """Per row (N,), the run of equal states right before it in its track: k > 0 after k missed frames,
-    -k after k detected frames, 0 at a start."""
-    order = np.lexsort((rows.frame, rows.track))
-    t, f, d = rows.track[order], rows.frame[order], rows.detected[order]
-    age = np.zeros(len(order), dtype=np.int64)
-    for i in range(1, len(order)):
-        if t[i] == t[i - 1] and f[i] == f[i - 1] + 1:
-            same = (age[i - 1] > 0) == (not d[i - 1]) and age[i - 1] != 0
-            step = 1 if not d[i - 1] else -1
-            age[i] = age[i - 1] + step if same else step
-    out = np.zeros(len(order), dtype=np.int64)
-    out[order] = age
-    return out
-
-
-def _age_factors(ages: NDArray[np.int64], got: NDArray[np.float64], expected: NDArray[np.float64], n: int
-                 ) -> list[float]:
-    """Observed / expected counts per age 1, ..., n (the last: n or more), 5 pseudo-counts towards 1."""
-    a = np.minimum(ages, n) - 1
-    return [round(float((got[a == k].sum() + 5.0) / (expected[a == k].sum() + 5.0)), 4) for k in range(n)]
+def _lookup(table: NDArray[np.float64], cells: NDArray[np.int64]) -> NDArray[np.float64]:
+    return table[cells[:, 0], cells[:, 1], cells[:, 2]]
 
 
 def _shrunk_table(cells: NDArray[np.int64], hits: NDArray[np.bool_], shape: tuple[int, int, int]) -> list:
@@ -223,45 +214,9 @@ def _shrunk_table(cells: NDArray[np.int64], hits: NDArray[np.bool_], shape: tupl
     return np.round(table, 5).tolist()
 
 
-def _lookup(table: NDArray[np.float64], cells: NDArray[np.int64]) -> NDArray[np.float64]:
-    return table[cells[:, 0], cells[:, 1], cells[:, 2]]
-
-
-_TAUS = np.round(np.arange(0.0, 4.01, 0.25), 2)
-
-
-def conditional_logit(p: NDArray[np.float64], sigma: float) -> NDArray[np.float64]:
-    """Logits a (N,) with E_u[sigmoid(a + sigma u)] = p (N,), u standard normal (bisection, quadrature)."""
-    p = np.clip(np.asarray(p, dtype=np.float64), 1e-6, 1 - 1e-6)
-    lo, hi = np.full(p.shape, -40.0), np.full(p.shape, 40.0)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        mean = (expit(mid[..., None] + sigma * _GH_X) * _GH_W).sum(axis=-1)
-        lo, hi = np.where(mean < p, mid, lo), np.where(mean < p, hi, mid)
-    return 0.5 * (lo + hi)
-
-
-def detectability_sigma_of(track: NDArray[np.int64], p: NDArray[np.float64], hit: NDArray[np.bool_]) -> float:
-    """The sigma of the grid maximising the marginal likelihood of the tracks' outcomes (rows (N,): track,
-    population probability, outcome)."""
-    _, idx = np.unique(track, return_inverse=True)
-    best, best_ll = 0.0, -np.inf
-    for tau in _TAUS:
-        a = conditional_logit(p, float(tau))
-        q = np.clip(expit(a[:, None] + tau * _GH_X[None, :]), 1e-12, 1 - 1e-12)
-        ll_rows = np.where(hit[:, None], np.log(q), np.log1p(-q))
-        ll = np.zeros((idx.max() + 1, len(_GH_X)))
-        np.add.at(ll, idx, ll_rows)
-        m = ll.max(axis=1, keepdims=True)
-        total = float((m[:, 0] + np.log((np.exp(ll - m) * _GH_W).sum(axis=1))).sum())
-        if total > best_ll + 1e-9:
-            best, best_ll = float(tau), total
-    return best
-
-
 def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float], max_forward: float) -> DetectChain:
     """The detect chain of one class from its labelled rows within the detector's reach (module
-    docstring)."""
+    docstring, :func:`dft_bench.detections.chain.fit_chain_ml`)."""
     shape = (n_range, 4, 2)
     seen = np.isin(rows.track, np.unique(rows.track[rows.detected]))
     sub = _Rows(
@@ -275,20 +230,6 @@ def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float], max_forw
     p_first = np.asarray(_shrunk_table(sub.cell[first], sub.detected[first], shape))
     p_stay = np.asarray(_shrunk_table(sub.cell[after_hit], sub.detected[after_hit], shape))
     p_rec = np.asarray(_shrunk_table(sub.cell[after_miss], sub.detected[after_miss], shape))
-    p_pop = np.concatenate(
-        [
-            _lookup(p_first, sub.cell[first]),
-            _lookup(p_stay, sub.cell[after_hit]),
-            _lookup(p_rec, sub.cell[after_miss]),
-        ]
-    )
-    events = np.concatenate([first, after_hit, after_miss])
-    sigma = detectability_sigma_of(sub.track[events], p_pop, sub.detected[events]) if len(events) else 0.0
-    ages = run_age(sub)
-    age_factor = _age_factors(ages[after_miss], sub.detected[after_miss].astype(float),
-                              _lookup(p_rec, sub.cell[after_miss]), MISS_AGES)
-    stay_factor = _age_factors(-ages[after_hit], (~sub.detected[after_hit]).astype(float),
-                               1.0 - _lookup(p_stay, sub.cell[after_hit]), HIT_AGES)
     factor: list[float] = []
     if sub.points_bin is not None:
         cont = np.concatenate([after_hit, after_miss])
@@ -300,36 +241,47 @@ def fit_chain(rows: _Rows, n_range: int, points_edges: Sequence[float], max_forw
         for k in range(len(points_edges)):
             e, g = expected[pb == k].sum(), got[pb == k].sum()
             factor.append(round(float((g + PSEUDO) / (e + PSEUDO)), 4))
+
+    def scale_of_rows(r: _Rows) -> NDArray[np.float64] | None:
+        return None if not factor or r.points_bin is None else np.asarray(factor)[r.points_bin]
+
+    ev = chain_events(sub.track, sub.frame, sub.cell, sub.detected, scale_of_rows(sub))
+    ml = fit_chain_ml(ev, (p_first, p_stay, p_rec))
+    every = chain_events(rows.track, rows.frame, rows.cell, rows.detected, scale_of_rows(rows))
     return DetectChain(
-        p_first.tolist(),
-        p_stay.tolist(),
-        p_rec.tolist(),
-        age_factor,
-        stay_factor,
-        sigma,
-        _hidden(rows, p_first, p_rec, n_range),
+        ml.p_first.tolist(),
+        ml.p_stay.tolist(),
+        ml.p_recover.tolist(),
+        ml.recover_age_factor,
+        ml.miss_age_factor,
+        ml.end_loss_factor,
+        ml.end_hit_factor,
+        ml.sigma,
+        _hidden(every, ml, n_range),
         tuple(points_edges) if factor else (),
         tuple(factor),
         max_forward,
     )
 
 
-def _hidden(rows: _Rows, p_first: NDArray, p_rec: NDArray, n_range: int) -> list[float]:
-    """Never-detected tracks beyond the chain's prediction, per range bin of a track's nearest frame."""
-    order = np.lexsort((rows.frame, rows.track))
-    t, f, cell, det = rows.track[order], rows.frame[order], rows.cell[order], rows.detected[order]
-    cont = np.zeros(len(t), dtype=bool)
-    cont[1:] = (t[1:] == t[:-1]) & (f[1:] == f[:-1] + 1)
-    p_hit = np.where(cont, _lookup(p_rec, cell), _lookup(p_first, cell))
-    uniq, idx = np.unique(t, return_inverse=True)
-    log_miss = np.bincount(idx, weights=np.log(np.clip(1 - p_hit, 1e-12, 1)), minlength=len(uniq))
-    never = np.bincount(idx, weights=det, minlength=len(uniq)) == 0
-    near = np.full(len(uniq), n_range - 1)
-    np.minimum.at(near, idx, cell[:, 0])
+def _hidden(ev: ChainEvents, ml: ChainFit, n_range: int) -> list[float]:
+    """Never-detected tracks beyond the fitted chain's prediction E_u[P(all missed | u)], per range bin of a
+    track's nearest frame: (N_never - E_never) / (N - E_never), clipped to [0, 1]."""
+    if not ev.n_tracks:
+        return [0.0] * n_range
+    tables = (ml.p_first, ml.p_stay, ml.p_recover)
+    logits = tuple(conditional_logit(t, sk) for t, sk in zip(tables, ml.sigma, strict=True))
+    fm, fr = np.asarray(ml.miss_age_factor), np.asarray(ml.recover_age_factor)
+    fe = np.r_[ml.end_loss_factor, ml.end_hit_factor]
+    p_never = (np.exp(all_miss_log(ev, logits, ml.sigma, fm, fr, fe)) * GH_W).sum(axis=1)  # type: ignore[arg-type]
+    es = ev.outcomes
+    never = np.bincount(es.track, weights=es.hit * es.count, minlength=ev.n_tracks) == 0
+    near = np.full(ev.n_tracks, n_range - 1)
+    np.minimum.at(near, es.track, es.cell[:, 0])
     out = []
     for r in range(n_range):
         sel = near == r
-        n, n_never, e_never = sel.sum(), never[sel].sum(), np.exp(log_miss[sel]).sum()
+        n, n_never, e_never = sel.sum(), never[sel].sum(), p_never[sel].sum()
         out.append(round(float(np.clip((n_never - e_never) / max(n - e_never, 1e-9), 0, 1)), 5) if n else 0.0)
     return out
 
@@ -396,8 +348,7 @@ def correlation_of(z: NDArray[np.float64]) -> list[list[float]]:
     return np.round(c, 4).tolist()
 
 
-_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(24)
-_GH_W = _GH_W / _GH_W.sum()
+_GH_X, _GH_W = GH_X, GH_W
 _SIGMAS = np.round(np.arange(0.0, 1.21, 0.1), 2)
 _SCALE_W = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -627,6 +578,12 @@ def _fit_fp(sms: list[SequenceMatch], cls: str, cfg: FitConfig) -> FalsePositive
     off = np.asarray(acc.offset).reshape(-1, 3)
     free = np.asarray(acc.free).reshape(-1, 2)
     size = np.asarray(acc.size).reshape(-1, 3)
+    anchored = np.asarray([t for t in acc.anchor_type if t is not None], dtype=str)
+    by_type = {
+        str(t): AnchorOffset(*(_quantiles(off[anchored == t, j]) for j in range(3)))
+        for t in sorted(set(anchored.tolist()))
+        if int((anchored == t).sum()) >= MIN_SAMPLES
+    }
     jit = np.asarray(acc.jitter)
     jitter = float(1.4826 * np.median(np.abs(jit - np.median(jit))) / np.sqrt(2)) if len(jit) >= 2 else 0.0
     return FalsePositiveModel(
@@ -641,6 +598,7 @@ def _fit_fp(sms: list[SequenceMatch], cls: str, cfg: FitConfig) -> FalsePositive
         _quantiles(free[:, 1]),
         [_quantiles(size[:, j]) for j in range(3)],
         _quantiles(off[:, 2]),
+        by_type,
         round(jitter, 4),
         _fit_fp_scores(acc.scores),
     )

@@ -7,12 +7,18 @@ Per class (Car, Pedestrian, Cyclist):
   the chain starts detected with ``p_first``, stays detected with ``p_stay`` and comes back from a miss with
   ``p_recover`` times ``recover_age_factor`` [frames missed so far: 1, ..., >= 6], a detected track is lost
   with ``(1 - p_stay)`` times ``miss_age_factor`` [frames detected so far: 1, 2, >= 3]; with a scan,
-  ``points_factor`` [points-in-box bin, lower edges ``points_edges``] scales both transitions. Tracks differ
-  in detectability: a track's latent normal u shifts the logits of all its probabilities by
-  ``detectability_sigma * u``, the tables being population averages (a cell's conditional logit a solves
-  E_u[sigmoid(a + sigma u)] = p). A track is hidden (never detected) with ``p_hidden`` [range bin of its
-  nearest frame]. ``max_forward`` is the detector's reach (m, forward lidar coordinate of a labelled box's
-  centre): rows beyond it are never detected and the chain restarts after them.
+  ``points_factor`` [points-in-box bin, lower edges ``points_edges``] scales both transitions;
+  on the rows 0, 1, 2 frames before the last of the track's segment of consecutive frames,
+  ``end_loss_factor`` scales the loss probability and ``end_hit_factor`` the start and recovery
+  probabilities (objects leaving the view are lost first and do not come back). Tracks differ
+  in detectability: a track's latent normal u shifts the logits of its start, stay and recover
+  probabilities by ``detectability_sigma[k] * u`` (loadings (start, stay, recover): a track's ease of
+  starting, staying and recovering need not be one number), the tables being population averages (a cell's
+  conditional logit a solves E_u[sigmoid(a + sigma_k u)] = p) at the reference ages, the last hit age and
+  the first miss age, whose factors are 1, away from segment ends (:mod:`dft_bench.detections.chain`). A
+  track is hidden (never detected) with ``p_hidden`` [range bin of its nearest frame]. ``max_forward`` is
+  the detector's reach (m, forward lidar coordinate of a labelled box's centre): rows beyond it are never
+  detected and the chain restarts after them.
 - ``neighbour``: the same chain (scalars) for the neighbour types (Van for Car, Person for Pedestrian),
   whose detections carry the class's name.
 - ``errors``: localisation errors against the labelled boxes: BEV error along the sensor's ray of the box's
@@ -29,7 +35,8 @@ Per class (Car, Pedestrian, Cyclist):
 - ``fp``: false positives as short tracks: births per labelled object-frame by the object's type within
   ``anchor_radius`` of it (``birth_per_object``, ``birth_default`` for other types), free births per frame
   (``birth_free``); ``lifetime`` probabilities of 1, 2, ... frames; anchored offset (distance and bearing
-  relative to the anchor's heading) quantiles; free placement range / azimuth quantiles; size and
+  relative to the anchor's heading, yaw offset) quantiles, per anchor type in ``offset_by_type`` for the
+  types with enough samples, pooled over the others; free placement range / azimuth quantiles; size and
   (anchored) yaw-offset quantiles; per-frame ``jitter`` (m); score quantiles by lifetime (1, 2-3, >= 4).
 
 Quantile tables share :data:`QUANTILE_LEVELS`.
@@ -46,7 +53,7 @@ from typing import Any, get_type_hints
 from dft_data.atomic import write_text
 from dft_data.errors import DftInputError
 
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 QUANTILE_LEVELS = (
     0.002,
     0.01,
@@ -86,7 +93,9 @@ class DetectChain:
     p_recover: Table
     recover_age_factor: Table
     miss_age_factor: Table
-    detectability_sigma: float
+    end_loss_factor: Table
+    end_hit_factor: Table
+    detectability_sigma: Table
     p_hidden: Table
     points_edges: Table
     points_factor: Table
@@ -127,6 +136,16 @@ class ScoreModel:
 
 
 @dataclass(frozen=True)
+class AnchorOffset:
+    """Quantiles of anchored false positives' offsets to anchors of one type: distance (m), |bearing| to the
+    anchor's heading (rad), yaw offset (rad)."""
+
+    distance: Table
+    bearing: Table
+    yaw: Table
+
+
+@dataclass(frozen=True)
 class FalsePositiveModel:
     """False-positive tracks (module docstring)."""
 
@@ -141,6 +160,7 @@ class FalsePositiveModel:
     free_azimuth: Table
     size: Table
     yaw_offset: Table
+    offset_by_type: dict[str, AnchorOffset]
     jitter: float
     score: ScoreModel
 
@@ -206,6 +226,10 @@ def _value(hint: Any, v: Any, where: str) -> Any:
         if not isinstance(v, dict) or not v:
             raise ValueError(f"{where}: expected an object of classes")
         return {str(k): _build(ClassModel, c, f"{where}.{k}") for k, c in v.items()}
+    if hint == dict[str, AnchorOffset]:
+        if not isinstance(v, dict):
+            raise ValueError(f"{where}: expected an object")
+        return {str(k): _build(AnchorOffset, x, f"{where}.{k}") for k, x in v.items()}
     if hint == dict[str, float]:
         if not isinstance(v, dict):
             raise ValueError(f"{where}: expected an object")
@@ -226,11 +250,12 @@ def model_to_dict(model: DetectorModel) -> dict[str, Any]:
 
 
 def model_from_dict(data: Any) -> DetectorModel:
-    """A model from its JSON object; ValueError when a key is missing, unknown or of the wrong kind."""
-    model = _build(DetectorModel, data, "model")
-    if model.version != MODEL_VERSION:
-        raise ValueError(f"model version {model.version}, this dft reads version {MODEL_VERSION}")
-    return model
+    """A model from its JSON object; ValueError when its version is not this one's (checked first: an older
+    model's keys differ) or a key is missing, unknown or of the wrong kind."""
+    version = data.get("version", MODEL_VERSION) if isinstance(data, dict) else MODEL_VERSION
+    if version != MODEL_VERSION:
+        raise ValueError(f"model version {version}, this dft reads version {MODEL_VERSION}")
+    return _build(DetectorModel, data, "model")
 
 
 def _dumps(x: Any, indent: int = 0) -> str:

@@ -17,17 +17,23 @@ same bytes.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from scipy.special import expit, ndtr, ndtri
+from scipy.special import ndtr, ndtri
 
+from dft_bench.detections.chain import (
+    RECOVER,
+    START,
+    STAY,
+    conditional_logit,
+    frames_to_end,
+    hit_probability,
+)
 from dft_bench.detections.fit import (
     bin_index,
     cells_of,
-    conditional_logit,
     mixture_cdf,
     points_in_rows,
     quality_bin,
@@ -38,7 +44,6 @@ from dft_bench.detections.model import (
     QUANTILE_LEVELS,
     ClassModel,
     DetectorModel,
-    bundled_model,
     lifetime_bin,
 )
 from dft_bench.detections.sources import DETECTED_CLASSES
@@ -47,8 +52,6 @@ from dft_data.kitti import (
     TrackingRoot,
     labels_to_lidar_boxes,
     lidar_boxes_to_labels,
-    write_ab3dmot_detections,
-    write_tracking_labels,
 )
 from dft_data.kitti.calib import Calib
 
@@ -179,11 +182,11 @@ def _class_tracks(
 ) -> None:
     """Detections of the class's labelled tracks and of its neighbour types' tracks."""
     ch = cm.detect
-    sigma = ch.detectability_sigma
-    first, stay, rec = (
-        conditional_logit(np.asarray(t), sigma) for t in (ch.p_first, ch.p_stay, ch.p_recover)
-    )
+    load = np.asarray(ch.detectability_sigma, dtype=np.float64)
+    tables = (ch.p_first, ch.p_stay, ch.p_recover)
+    first, stay, rec = (conditional_logit(np.asarray(t), sk) for t, sk in zip(tables, load, strict=True))
     factor = np.asarray(ch.points_factor) if (n_points is not None and ch.points_factor) else None
+    miss_f, rec_f = np.asarray(ch.miss_age_factor), np.asarray(ch.recover_age_factor)
     for stream, types in ((0, (cls,)), (1, cm.neighbour.types)):
         sel = np.nonzero(labels["type"].isin(list(types)).to_numpy())[0]
         if len(sel) == 0:
@@ -202,24 +205,25 @@ def _class_tracks(
             if factor is not None and stream == 0:
                 scale = factor[bin_index(n_points[rows], ch.points_edges)]  # type: ignore[index]
 
+            near_end = np.minimum(frames_to_end(fr), len(ch.end_loss_factor))
+            end_loss = np.r_[ch.end_loss_factor, 1.0][near_end]
+            end_hit = np.r_[ch.end_hit_factor, 1.0][near_end]
             rng = np.random.default_rng([seed, int(seq), stream, int(tid)])
-            shift = sigma * rng.standard_normal()
+            shift = load * rng.standard_normal()
 
             def p_hit(
-                i: int, cont: bool, age: int, cells=cells, scale=scale, stream=stream, shift=shift
+                i: int, cont: bool, age: int, cells=cells, scale=scale, stream=stream, shift=shift,
+                end_loss=end_loss, end_hit=end_hit,
             ) -> float:
                 if stream == 1:
                     nb = cm.neighbour
                     return nb.p_first if not cont else (nb.p_recover if age > 0 else nb.p_stay)
                 r, o, t = cells[i]
-                if not cont:
-                    return float(expit(first[r, o, t] + shift))
-                if age < 0:
-                    f_miss = ch.miss_age_factor[min(-age, len(ch.miss_age_factor)) - 1]
-                    p_miss = (1.0 - expit(stay[r, o, t] + shift)) * f_miss
-                    return float(np.clip((1.0 - p_miss) * scale[i], 0.0, 1.0))
-                f_age = ch.recover_age_factor[min(age, len(ch.recover_age_factor)) - 1]
-                return float(min(1.0, expit(rec[r, o, t] + shift) * f_age * scale[i]))
+                kind = START if not cont else (STAY if age < 0 else RECOVER)
+                logit = (first, stay, rec)[kind][r, o, t] + shift[kind]
+                return float(hit_probability(np.array([kind]), np.array([logit]), np.array([abs(age)]),
+                                             scale[i : i + 1], miss_f, rec_f, end_loss[i : i + 1],
+                                             end_hit[i : i + 1])[0])
 
             near = int(cells[:, 0].min())
             hidden = float(ch.p_hidden[near]) if stream == 0 else 0.0
@@ -235,7 +239,8 @@ def structure_points(points: NDArray[np.float32], gt_boxes: NDArray[np.float64])
     ok &= np.abs(np.arctan2(p[:, 1], p[:, 0])) < np.radians(40.0)
     cand = np.nonzero(ok)[0]
     if len(gt_boxes) and len(cand):
-        cand = cand[points_in_boxes(p[cand], gt_boxes, margin=0.5) < 0]
+        clear = np.hstack([gt_boxes[:, :3], gt_boxes[:, 3:6] + 2 * 0.5, gt_boxes[:, 6:]])  # 0.5 m every way
+        cand = cand[points_in_boxes(p[cand], clear) < 0]
     return np.column_stack([p[cand, :2], np.full(len(cand), ground)])
 
 
@@ -257,6 +262,7 @@ def _false_positives(
     types = labels["type"].to_numpy(str)
     where = {(int(t), int(f)): i for i, (t, f) in enumerate(zip(tids, frames, strict=True))}
     life_p = np.asarray(fp.lifetime) / np.sum(fp.lifetime)
+    pooled = (fp.offset_distance, fp.offset_bearing, fp.yaw_offset)
     score_q = np.asarray(fp.score.quantiles)
     memory = np.asarray(fp.score.memory)
     by_frame = {int(f): np.nonzero(frames == f)[0] for f in np.unique(frames)}
@@ -276,9 +282,11 @@ def _false_positives(
             dims = np.array([np.interp(u[2], _LEVELS, fp.size[j]) for j in range(3)])
             b_life = lifetime_bin(life)
             if k < len(anchors):
-                dist = np.interp(u[0], _LEVELS, fp.offset_distance)
-                bearing = sign * np.interp(u[1], _LEVELS, fp.offset_bearing)
-                dyaw = np.interp(u[3], _LEVELS, fp.yaw_offset)
+                own = fp.offset_by_type.get(str(types[anchors[k]]))
+                tables = (own.distance, own.bearing, own.yaw) if own else pooled
+                dist = np.interp(u[0], _LEVELS, tables[0])
+                bearing = sign * np.interp(u[1], _LEVELS, tables[1])
+                dyaw = np.interp(u[3], _LEVELS, tables[2])
                 base = None
             else:
                 base = free_anchor(structure(f), u, fp.free_range, fp.free_azimuth)
@@ -365,28 +373,3 @@ def simulate_sequence(
         scores=np.asarray(out.scores)[order],
     )
 
-
-def write_simulated_detections(
-    root: TrackingRoot,
-    out: str | Path,
-    sequences: Sequence[str],
-    model: DetectorModel | None = None,
-    seed: int = 0,
-    ab3dmot: bool = True,
-    advance: Callable[[int], None] | None = None,
-) -> list[Path]:
-    """Write ``OUT/SSSS.txt`` (KITTI results) and, with ``ab3dmot``, ``OUT/ab3dmot/SSSS.txt`` (AB3DMOT csv)
-    for each sequence (``model`` None: the bundled one); ``advance(n)`` after each sequence of n frames.
-    Returns the KITTI result paths."""
-    model = model or bundled_model()
-    out = Path(out)
-    paths = []
-    for seq in sequences:
-        df = simulate_sequence(root, seq, model, seed)
-        write_tracking_labels(out / f"{seq}.txt", df)
-        if ab3dmot:
-            write_ab3dmot_detections(out / "ab3dmot" / f"{seq}.txt", df[df["type"].isin(DETECTED_CLASSES)])
-        paths.append(out / f"{seq}.txt")
-        if advance is not None:
-            advance(root.num_frames(seq))
-    return paths

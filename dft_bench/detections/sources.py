@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from dft_bench.trackers.common import Detections
+from dft_bench.records import Detections
 from dft_data.errors import DftInputError
 from dft_data.kitti import Calib, labels_to_lidar_boxes, read_ab3dmot_detections, read_tracking_labels
 

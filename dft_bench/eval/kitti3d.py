@@ -36,7 +36,7 @@ def lidar_boxes(rows: TrackRows, calib: Calib) -> NDArray[np.float64]:
     """Lidar boxes (N, 7) of the rows' camera labels (dummy DontCare values give meaningless boxes)."""
     if len(rows) == 0:
         return np.zeros((0, 7))
-    return camera_to_lidar_boxes(rows.location, rows.hwl, rows.ry, calib.cam_SE3_lidar)
+    return camera_to_lidar_boxes(rows.location, rows.hwl, rows.ry, calib.cam_from_lidar)
 
 
 def tracker_image_boxes(rows: TrackRows, boxes: NDArray[np.float64], calib: Calib) -> NDArray[np.float64]:
@@ -44,7 +44,7 @@ def tracker_image_boxes(rows: TrackRows, boxes: NDArray[np.float64], calib: Cali
     out = rows.box2d.copy()
     empty = ~((out[:, 2] > out[:, 0]) & (out[:, 3] > out[:, 1]))
     if empty.any():
-        projected, _, _ = project_boxes(boxes[empty], calib.cam_SE3_lidar, calib.P2)
+        projected, _, _ = project_boxes(boxes[empty], calib.cam_from_lidar, calib.P2)
         out[empty] = projected
     return out
 

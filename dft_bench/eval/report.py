@@ -1,5 +1,5 @@
-"""Reports of an :class:`EvalResult`: a rich table, the SPEC JSON, CSV tables, PNG plots over alpha and a
-markdown report. Every file is written atomically (``dft_data.atomic``)."""
+"""Report files of an :class:`EvalResult`: the SPEC JSON, CSV tables, PNG plots over alpha and a markdown
+report, each written atomically (``dft_data.atomic``); the terminal table is in ``cli/eval_tables.py``."""
 
 from __future__ import annotations
 
@@ -7,9 +7,6 @@ from pathlib import Path
 
 import pandas as pd
 from matplotlib.figure import Figure
-from rich.console import Console
-from rich.measure import Measurement
-from rich.table import Table
 
 from dft_bench.eval.runner import EvalResult
 from dft_bench.eval.samota_report import curve_figure as samota_curve_figure
@@ -39,38 +36,9 @@ def empty_classes(result: EvalResult) -> list[str]:
             if all(summary[t][c]["GT_Dets"] == 0 == summary[t][c]["Dets"] for t in result.trackers)]
 
 
-def _fmt(value: float) -> str:
+def format_value(value: float) -> str:
+    """A table cell: integers as they are, other values with three decimals."""
     return str(value) if isinstance(value, int) else f"{value:.3f}"
-
-
-def summary_table(result: EvalResult) -> Table:
-    """Trackers x classes (rows) x metrics (columns; the counts are in the JSON and CSV only)."""
-    cols = metric_columns(result, table=True)
-    table = Table(title=f"dft eval --sim {result.config.sim} ({len(result.sequences)} sequences)")
-    table.add_column("tracker", style="bold")
-    table.add_column("class")
-    for c in cols:
-        table.add_column(c, justify="right")
-    for tracker, classes in result.summary.items():
-        for cls, fields in classes.items():
-            table.add_row(tracker, cls, *(_fmt(fields[c]) for c in cols))
-    return table
-
-
-def print_warnings(result: EvalResult, console: Console) -> None:
-    """One line per warning (missing tracker files)."""
-    for w in result.warnings:
-        console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
-
-
-def print_summary(result: EvalResult, console: Console | None = None) -> None:
-    """The summary table on ``console`` (stdout by default)."""
-    console = console or Console()
-    table = summary_table(result)
-    width = Measurement.get(console, console.options.update(width=10_000), table).maximum
-    if width > console.width:  # a console too narrow for the table gets it unwrapped rather than cut
-        console = Console(file=console.file, width=width, force_terminal=console.is_terminal)
-    console.print(table)
 
 
 def write_summary_json(result: EvalResult, path: str | Path) -> None:
@@ -141,7 +109,7 @@ def markdown_report(
     ]
     for tracker, classes in result.summary.items():
         for cls, fields in classes.items():
-            lines.append(f"| {tracker} | {cls} | " + " | ".join(_fmt(fields[c]) for c in cols) + " |")
+            lines.append(f"| {tracker} | {cls} | " + " | ".join(format_value(fields[c]) for c in cols) + " |")
     if result.warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
     if plots or empty_classes(result):

@@ -12,16 +12,14 @@ unknown types, no pickling, no plotting side effects.
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import trackeval
-from rich.progress import Progress
 
 from dft_bench.eval.ab3dmot_protocol import samota_json
 from dft_bench.eval.bootstrap import frame_windows, window_data
@@ -54,6 +52,15 @@ DEFAULT_SEQMAP = "training"
 #: The arrays over alpha kept for the plots.
 CURVE_FIELDS = ("HOTA", "DetA", "AssA", "LocA", "DetRe", "DetPr", "AssRe", "AssPr")
 COMBINED = "COMBINED_SEQ"
+
+
+class PhaseProgress(Protocol):
+    """Progress of a run in phases, each with its own total: ``progress(phase, done, total)`` is called
+    with ``done == 0`` when a phase starts and after each of its steps; phases are named by a short label
+    (``"evaluating"``, then ``"sAMOTA <tracker> <class>"``) and a new label starts a new phase. A phase
+    may stop short of its total (sAMOTA scores only the recall points the tracker reaches)."""
+
+    def __call__(self, phase: str, done: int, total: int) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -231,14 +238,15 @@ def evaluate(
     *,
     metrics: tuple[str, ...] = DEFAULT_METRICS,
     config: EvalConfig | None = None,
-    progress: bool = False,
+    progress: PhaseProgress | None = None,
     allow_missing: bool = False,
 ) -> EvalResult:
     """Score every tracker in ``trackers_dir`` (any layout of :mod:`dft_bench.eval.layouts`) on the
     sequences of the KITTI tracking root ``gt_root`` that :func:`choose_sequences` picks. ``config`` (if
     given) replaces sim / classes / metrics. A scored sequence without a result file is an input error
     unless ``allow_missing`` (then an empty result, with one warning); bad input raises
-    :class:`DftInputError` naming the file and line."""
+    :class:`DftInputError` naming the file and line. ``progress`` (a :class:`PhaseProgress`) hears of
+    every scored sequence and sAMOTA point."""
     cfg = config or EvalConfig(sim=sim, classes=tuple(classes), metrics=tuple(metrics))
     need_calib = cfg.sim != "2d" or ("samota" in cfg.metrics and cfg.samota_protocol == "dft")
     inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, need_calib)
@@ -246,29 +254,28 @@ def evaluate(
     metric_objs = _metric_objects(cfg)
 
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]] = {}
-    with _progress(progress) as bar:
-        advance = _ticker(bar, "evaluating", len(names) * len(seqs))
-        for name in names:
-            per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
-            scored: dict[str, ScoredSequence] = {}
-            for s in seqs:
-                scored[s] = inp.scored(name, s, cfg.sim)
-                datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in cfg.classes], cfg)
-                for c, data in zip(cfg.classes, datas, strict=True):
-                    per_cls[c][s] = {m: _eval_sequence(obj, data) for m, obj in metric_objs.items()}
-                advance()
-            for c in cfg.classes:
-                by_seq = per_cls[c]
-                per_cls[c][COMBINED] = {
-                    m: obj.combine_sequences({s: by_seq[s][m] for s in seqs})
-                    for m, obj in metric_objs.items()
-                }
-                if "samota" in cfg.metrics:
-                    on_point = _ticker(bar, f"sAMOTA {name} {c}", cfg.samota_points)
-                    own = cfg.samota_protocol == "ab3dmot"  # its own overlaps from the rows
-                    sam_in = {s: scored[s] if own else _as_3d(scored[s], calibs[s]) for s in seqs}
-                    per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], cfg, on_point)
-            details[name] = per_cls
+    advance = _ticker(progress, "evaluating", len(names) * len(seqs))
+    for name in names:
+        per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
+        scored: dict[str, ScoredSequence] = {}
+        for s in seqs:
+            scored[s] = inp.scored(name, s, cfg.sim)
+            datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in cfg.classes], cfg)
+            for c, data in zip(cfg.classes, datas, strict=True):
+                per_cls[c][s] = {m: _eval_sequence(obj, data) for m, obj in metric_objs.items()}
+            advance()
+        for c in cfg.classes:
+            by_seq = per_cls[c]
+            per_cls[c][COMBINED] = {
+                m: obj.combine_sequences({s: by_seq[s][m] for s in seqs})
+                for m, obj in metric_objs.items()
+            }
+            if "samota" in cfg.metrics:
+                on_point = _ticker(progress, f"sAMOTA {name} {c}", cfg.samota_points)
+                own = cfg.samota_protocol == "ab3dmot"  # its own overlaps from the rows
+                sam_in = {s: scored[s] if own else _as_3d(scored[s], calibs[s]) for s in seqs}
+                per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], cfg, on_point)
+        details[name] = per_cls
 
     return _result(cfg, seqs, names, details, inp.warnings, inp.scope)
 
@@ -354,22 +361,20 @@ def _counts(res: dict[str, dict[str, Any]]) -> dict[str, int]:
     return {f: int(res["Count"][f]) for f in COUNT_FIELDS}
 
 
-@contextlib.contextmanager
-def _progress(show: bool) -> Iterator[Progress | None]:
-    """A transient rich progress display when ``show``, else None."""
-    if not show:
-        yield None
-        return
-    with Progress(transient=True) as bar:
-        yield bar
-
-
-def _ticker(bar: Progress | None, label: str, total: int) -> Callable[[], None]:
-    """A new task on ``bar`` and the function that advances it (a no-op without a bar)."""
-    if bar is None:
+def _ticker(progress: PhaseProgress | None, phase: str, total: int) -> Callable[[], None]:
+    """Start ``phase`` on ``progress`` and return the function that counts one step of it (a no-op
+    without ``progress``)."""
+    if progress is None:
         return lambda: None
-    task = bar.add_task(label, total=total)
-    return lambda: bar.advance(task)
+    progress(phase, 0, total)
+    done = 0
+
+    def step() -> None:
+        nonlocal done
+        done += 1
+        progress(phase, done, total)
+
+    return step
 
 
 def evaluate_units(

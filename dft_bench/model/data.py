@@ -1,8 +1,8 @@
 """Training samples from frame pairs: the input points the network sees and their labels.
 
-Pure numpy (no torch): a pair (any object with the fields of :class:`dft_data.augment.sample.AugmentedPair`)
-becomes a :class:`TrainingPair` with the points kept in the model's range, per-point segmentation labels
-and boxes for the detection loss, and the flow with the in-box mask for the flow loss of eq. 8.
+Pure numpy (no torch): a pair (:class:`dft_data.flow.pairs.FramePair`) becomes a :class:`TrainingPair` with
+the points kept in the model's range, per-point segmentation labels and boxes for the detection loss, and
+the flow with the in-box mask for the flow loss of eq. 8.
 """
 
 from __future__ import annotations
@@ -10,34 +10,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dft_bench.model.config import CLASSES, ModelConfig
 from dft_data.augment.augmentor import PairAugmentor
-from dft_data.augment.sample import AugmentedPair
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN
-from dft_data.flow.pairs import load_pair
-from dft_data.geometry import SE3, grow_boxes, points_in_boxes
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN
+from dft_data.flow.pairs import FramePair, load_pair
+from dft_data.geometry import points_in_boxes
 from dft_data.kitti.root import TrackingRoot
 
 IGNORE = -1
 """Segmentation label of points in boxes of other labelled types (Van, Truck, ...): not trained on."""
-
-
-class PairLike(Protocol):
-    """The fields of a frame pair used here (those of ``AugmentedPair`` / ``FramePair``)."""
-
-    points1: NDArray[np.float32]
-    points2: NDArray[np.float32]
-    boxes1: NDArray[np.float64]
-    boxes2: NDArray[np.float64]
-    classes1: NDArray[np.str_]
-    classes2: NDArray[np.str_]
-    flow: NDArray[np.float32]
-    valid: NDArray[np.bool_]
 
 
 def select_points(points: NDArray[np.floating], cfg: ModelConfig) -> NDArray[np.int64]:
@@ -58,7 +43,7 @@ def point_labels(
 
     Returns segmentation labels (N,) int64 (0 background, k for ``CLASSES[k - 1]``, ``IGNORE`` in boxes
     of other types), the box (N, 7) float32 holding each point (zeros for none) and the box index (N,)
-    int32 (-1 for none). Boxes are grown by the flow labels' margin; DontCare boxes are left out.
+    int32 (-1 for none). Boxes take the flow labels' margin; DontCare boxes are left out.
     """
     cls = np.asarray(classes).astype(str)
     keep = cls != "DontCare"
@@ -68,7 +53,7 @@ def point_labels(
     box_index = np.full(n, -1, dtype=np.int32)
     if b.shape[0]:
         xyz = np.asarray(points)[:, :3].astype(np.float64)
-        box_index = points_in_boxes(xyz, grow_boxes(b, DEFAULT_BOX_MARGIN))
+        box_index = points_in_boxes(xyz, b, DEFAULT_BOX_MARGIN)
     code = np.array([CLASSES.index(c) + 1 if c in CLASSES else IGNORE for c in cls], dtype=np.int64)
     seg = np.where(box_index >= 0, code[np.maximum(box_index, 0)] if b.shape[0] else 0, 0).astype(np.int64)
     point_boxes = np.zeros((n, 7), dtype=np.float32)
@@ -109,7 +94,7 @@ def _class_boxes(
     return np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep], cls[keep]
 
 
-def build_training_pair(pair: PairLike, cfg: ModelConfig) -> TrainingPair:
+def build_training_pair(pair: FramePair, cfg: ModelConfig) -> TrainingPair:
     """The :class:`TrainingPair` of a frame pair for a model config."""
     s1, s2 = select_points(pair.points1, cfg), select_points(pair.points2, cfg)
     p1 = np.ascontiguousarray(np.asarray(pair.points1, dtype=np.float32)[s1])
@@ -138,32 +123,15 @@ class RootPairs:
         flow_dir: Path | None = None,
     ) -> None:
         self.root, self.cfg, self.augmentor, self.flow_dir = root, cfg, augmentor, flow_dir
-        self.pairs: list[tuple[str, int]] = []
-        for seq in seqs:
-            frames = root.scan_frames(seq)
-            have = set(frames)
-            self.pairs.extend((seq, f) for f in frames if f + 1 in have)
+        self.pairs = [(seq, f) for seq in seqs for f in root.scan_pairs(seq)]
 
     def __len__(self) -> int:
         return len(self.pairs)
 
-    def pair(self, index: int) -> AugmentedPair:
+    def pair(self, index: int) -> FramePair:
         """Pair ``index`` with its flow labels (frame t-1's points moved into frame t's coordinates)."""
         seq, f = self.pairs[index]
-        fp = load_pair(self.root, seq, f, flow_dir=self.flow_dir)
-        return AugmentedPair(
-            points1=fp.points1,
-            points2=fp.points2,
-            boxes1=fp.boxes1,
-            boxes2=fp.boxes2,
-            track_ids1=fp.track_ids1,
-            track_ids2=fp.track_ids2,
-            classes1=fp.classes1,
-            classes2=fp.classes2,
-            flow=fp.flow,
-            valid=fp.valid,
-            lidar_t_SE3_lidar_tm1=SE3.from_matrix(fp.lidar_t_SE3_lidar_tm1) if fp.ego_known else None,
-        )
+        return load_pair(self.root, seq, f, flow_dir=self.flow_dir)
 
     def sample(self, index: int, rng: np.random.Generator) -> TrainingPair:
         """Training sample of pair ``index``, augmented with ``rng`` when an augmentor is set."""

@@ -20,11 +20,10 @@ from numpy.typing import NDArray
 from dft_bench.model.api import ModelRunner
 from dft_bench.model.config import CLASSES
 from dft_bench.model.data import RootPairs
-from dft_bench.trackers.common import Detections, FrameInput
-from dft_bench.trackers.flow_sources import IcpFlow
-from dft_data.augment.sample import AugmentedPair
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN
-from dft_data.geometry import bev_iou, grow_boxes, points_in_boxes
+from dft_bench.records import Detections, FlowSource, FrameInput
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN
+from dft_data.flow.pairs import FramePair
+from dft_data.geometry import bev_iou, points_in_boxes
 
 AP_IOU: dict[str, float] = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
 """BEV IoU thresholds of a true positive per class: KITTI's (moderate BEV benchmark)."""
@@ -144,33 +143,33 @@ def evaluate_pairs(
     runner: ModelRunner,
     pairs: RootPairs,
     indices: Sequence[int] | None = None,
-    icp: bool = True,
+    icp: FlowSource | None = None,
     min_points: int = 5,
     progress: Callable[[int, int], None] | None = None,
 ) -> ModelScores:
-    """Score the runner on pairs of ``pairs`` (all by default); see the module docstring. ``progress``
+    """Score the runner on pairs of ``pairs`` (all by default); see the module docstring. ``icp``: the
+    flow source scored beside the model (``dft_bench.trackers.IcpFlow()``; None: not scored). ``progress``
     is called with (pairs done, pairs) after each pair."""
     idx = list(range(len(pairs))) if indices is None else list(indices)
     accs = (_ApAccumulator(AP_IOU), _ApAccumulator(AP_IOU_LOOSE))
     err_model: list[NDArray[np.float64]] = []
     err_icp: list[NDArray[np.float64]] = []
-    icp_source = IcpFlow()
     seconds = 0.0
     for done, i in enumerate(idx, 1):
-        pair: AugmentedPair = pairs.pair(i)
+        pair: FramePair = pairs.pair(i)
         t0 = time.perf_counter()
         det1, _, flow = runner.detect_and_flow(pair.points1, pair.points2)
         seconds += time.perf_counter() - t0
         p1 = pair.points1[:, :3].astype(np.float64)
         keep = _in_range(pair.boxes1, runner.cfg.point_range) & (pair.classes1 != "DontCare")
         boxes1 = pair.boxes1[keep]
-        box_of = points_in_boxes(p1, grow_boxes(boxes1, DEFAULT_BOX_MARGIN))
+        box_of = points_in_boxes(p1, boxes1, DEFAULT_BOX_MARGIN)
         inbox = np.flatnonzero((box_of >= 0) & pair.valid)
         err_model.append(np.linalg.norm(flow[inbox] - pair.flow[inbox], axis=1))
-        if icp:
+        if icp is not None:
             prev = FrameInput(0, Detections.empty(), pair.points1)
             cur = FrameInput(1, Detections.empty(), pair.points2, pair.lidar_t_SE3_lidar_tm1)
-            f_icp = icp_source.flow(prev, cur, inbox, box_of[inbox], boxes1)
+            f_icp = icp.flow(prev, cur, inbox, box_of[inbox], boxes1)
             err_icp.append(np.linalg.norm(f_icp - pair.flow[inbox], axis=1))
         cls_keep = np.isin(pair.classes1, CLASSES) & _in_range(pair.boxes1, runner.cfg.point_range)
         gt_boxes, gt_cls = pair.boxes1[cls_keep], pair.classes1[cls_keep]

@@ -1,5 +1,5 @@
 """Training loop: seeded, resumable from checkpoints (state dicts only, loaded with ``weights_only=True``),
-on CUDA when there, with a rich progress bar.
+on CUDA when there, reporting progress through callbacks (the bar is drawn in ``cli/``).
 
 Step s draws its pairs with ``numpy.random.default_rng([seed, s, b])`` (b the pair within the step), so a
 run resumed from a checkpoint continues exactly as an uninterrupted one.
@@ -18,7 +18,6 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from torch import Tensor
 
 from dft_bench.model.checkpoint import one_line, read_state
@@ -151,7 +150,7 @@ def train(
     cfg: Config,
     out_dir: str | Path,
     source: PairSource,
-    progress: bool = True,
+    progress: Callable[[int, int], None] | None = None,
     stop_after: int | None = None,
     on_step: Callable[[int, dict[str, float]], None] | None = None,
 ) -> TrainResult:
@@ -160,7 +159,9 @@ def train(
     Writes ``config.json``, ``checkpoint.pt`` every ``checkpoint_every`` steps and at the end,
     ``history.csv`` and, when all steps are done, ``weights.pt`` (the model's state dict). A finished run
     is skipped. ``stop_after`` ends this call after that many new steps (a checkpoint is written), so a
-    run can be split across calls.
+    run can be split across calls. ``progress(step, steps)`` is called before the first new step (with
+    the step a resumed run starts at) and after each step; ``on_step(step, losses)`` after each step, with
+    that step's mean losses by name.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -188,39 +189,32 @@ def train(
     start = step
     end = t.steps if stop_after is None else min(t.steps, step + stop_after)
     model.train()
-    with Progress(
-        TextColumn("train"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TextColumn("{task.fields[loss]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        disable=not progress,
-    ) as bar:
-        task = bar.add_task("train", total=t.steps, completed=step, loss="")
-        while step < end:
-            lr = one_cycle_lr(step, t.steps, t.lr)
-            for group in opt.param_groups:
-                group["lr"] = lr
-            opt.zero_grad(set_to_none=True)
-            sums = dict.fromkeys(LOSS_NAMES, 0.0)
-            for b in range(t.batch_pairs):
-                rng = np.random.default_rng([t.seed, step, b])
-                sample = source.sample(int(rng.integers(len(source))), rng)
-                losses = pair_losses(model, sample_tensors(sample, device), cfg)
-                (losses["total"] / t.batch_pairs).backward()
-                for k in LOSS_NAMES:
-                    sums[k] += float(losses[k].detach()) / t.batch_pairs
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            step += 1
-            hist.append([sums[k] for k in LOSS_NAMES])
-            if on_step is not None:
-                on_step(step, sums)
-            bar.update(task, completed=step, loss=" ".join(f"{k} {sums[k]:.3f}" for k in LOSS_NAMES))
-            if step % t.checkpoint_every == 0 or step == end:
-                _save_checkpoint(ckpt, model, opt, step, hist)
-                _write_history(out / HISTORY, hist)
+    if progress is not None:
+        progress(step, t.steps)
+    while step < end:
+        lr = one_cycle_lr(step, t.steps, t.lr)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        opt.zero_grad(set_to_none=True)
+        sums = dict.fromkeys(LOSS_NAMES, 0.0)
+        for b in range(t.batch_pairs):
+            rng = np.random.default_rng([t.seed, step, b])
+            sample = source.sample(int(rng.integers(len(source))), rng)
+            losses = pair_losses(model, sample_tensors(sample, device), cfg)
+            (losses["total"] / t.batch_pairs).backward()
+            for k in LOSS_NAMES:
+                sums[k] += float(losses[k].detach()) / t.batch_pairs
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        step += 1
+        hist.append([sums[k] for k in LOSS_NAMES])
+        if on_step is not None:
+            on_step(step, sums)
+        if progress is not None:
+            progress(step, t.steps)
+        if step % t.checkpoint_every == 0 or step == end:
+            _save_checkpoint(ckpt, model, opt, step, hist)
+            _write_history(out / HISTORY, hist)
     if step == t.steps and (start < step or not (out / WEIGHTS).exists()):
         with atomic_path(out / WEIGHTS) as tmp:
             torch.save(model.state_dict(), tmp)

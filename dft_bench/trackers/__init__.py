@@ -1,7 +1,8 @@
-"""The bundled online trackers (AB3DMOT, box translation, DetFlowTrack) and their flow sources."""
+"""The bundled online trackers (AB3DMOT, box translation, DetFlowTrack) and their flow sources; the records
+they read and write are in :mod:`dft_bench.records`."""
 
 from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTClassConfig, AB3DMOTConfig
-from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput, associate
+from dft_bench.trackers.common import associate
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker
 from dft_bench.trackers.flow_sources import FLOW_SOURCES, IcpFlow, ModelFlow, OracleFlow, make_flow_source
 from dft_bench.trackers.flow_tracker import FlowTrackerConfig
@@ -13,14 +14,10 @@ __all__ = [
     "AB3DMOTClassConfig",
     "AB3DMOTConfig",
     "DetFlowTrackTracker",
-    "Detections",
     "FlowTrackerConfig",
-    "FrameInput",
-    "GroundTruth",
     "IcpFlow",
     "ModelFlow",
     "OracleFlow",
-    "TrackOutput",
     "TranslationTracker",
     "associate",
     "make_flow_source",

@@ -4,7 +4,7 @@
 The filter runs in the rectified camera frame of KITTI, as AB3DMOT's does: measurements and states are
 ``(x, y, z, ry, l, w, h)`` with ``x y z`` the box's bottom centre (camera: x right, y down, z forward)
 and ``ry`` about camera +y; states add the velocity ``(vx, vy, vz)`` of that point (camera frame, per
-frame). Lidar boxes in, lidar boxes out: the tracker converts with the sequence's ``cam_SE3_lidar``
+frame). Lidar boxes in, lidar boxes out: the tracker converts with the sequence's ``cam_from_lidar``
 (``R_rect @ Tr_velo_to_cam``), exactly as the label reader / writer do, so a detection file read into lidar
 boxes and tracked gives the numbers AB3DMOT computes on the file itself. All tracks are filtered together
 as arrays (batched predict / update); association is per class, as AB3DMOT runs one tracker per class.
@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from dft_bench.trackers.common import FrameInput, IdCounter, TrackOutput
+from dft_bench.records import FrameInput, TrackOutput
+from dft_bench.trackers.common import IdCounter
 from dft_data.geometry import SE3, camera_to_lidar_boxes, giou_3d, iou_3d, lidar_to_camera_boxes
 
 STATE_DIM = 10
@@ -35,7 +36,7 @@ _EYE = np.eye(STATE_DIM)
 
 #: The KITTI camera axes in lidar terms (cam x = -lidar y, cam y = -lidar z, cam z = lidar x): the frame
 #: used when no calibration is given.
-NOMINAL_CAM_SE3_LIDAR = np.array(
+NOMINAL_CAM_FROM_LIDAR = np.array(
     [[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 )
 
@@ -150,10 +151,10 @@ def kalman_update(
     return x, p
 
 
-def camera_motion(cam_SE3_lidar: NDArray[np.float64], lidar_t_SE3_lidar_tm1: SE3) -> NDArray[np.float64]:
-    """The ego motion as a camera-frame matrix (4, 4): ``cam_SE3_lidar @ lidar_t_SE3_lidar_tm1 @
-    inv(cam_SE3_lidar)``."""
-    c = np.asarray(cam_SE3_lidar, dtype=np.float64)
+def camera_motion(cam_from_lidar: NDArray[np.float64], lidar_t_SE3_lidar_tm1: SE3) -> NDArray[np.float64]:
+    """The ego motion as a camera-frame matrix (4, 4): ``cam_from_lidar @ lidar_t_SE3_lidar_tm1 @
+    inv(cam_from_lidar)``."""
+    c = np.asarray(cam_from_lidar, dtype=np.float64)
     return c @ lidar_t_SE3_lidar_tm1.as_matrix() @ np.linalg.inv(c)
 
 
@@ -279,18 +280,18 @@ class _Tracks:
 class AB3DMOT:
     """Online AB3DMOT: call :meth:`step` once per frame, in order, from the sequence's first frame.
 
-    ``cam_SE3_lidar`` (4, 4): the sequence's ``R_rect @ Tr_velo_to_cam`` (default: the nominal KITTI
-    axes, :data:`NOMINAL_CAM_SE3_LIDAR`).
+    ``cam_from_lidar`` (4, 4): the sequence's ``R_rect @ Tr_velo_to_cam`` (default: the nominal KITTI
+    axes, :data:`NOMINAL_CAM_FROM_LIDAR`).
     """
 
     name = "ab3dmot"
 
     def __init__(
-        self, config: AB3DMOTConfig | None = None, cam_SE3_lidar: NDArray[np.float64] | None = None
+        self, config: AB3DMOTConfig | None = None, cam_from_lidar: NDArray[np.float64] | None = None
     ) -> None:
         self.config = config or AB3DMOTConfig()
-        self.cam_SE3_lidar = np.asarray(
-            NOMINAL_CAM_SE3_LIDAR if cam_SE3_lidar is None else cam_SE3_lidar, dtype=np.float64
+        self.cam_from_lidar = np.asarray(
+            NOMINAL_CAM_FROM_LIDAR if cam_from_lidar is None else cam_from_lidar, dtype=np.float64
         )
         self._names = np.array(list(self.config.classes), dtype=np.str_)
         self._cfgs = list(self.config.classes.values())
@@ -302,16 +303,16 @@ class AB3DMOT:
 
     def measurements(self, boxes: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lidar boxes (M, 7) -> camera measurements (M, 7) ``x y z ry l w h`` (bottom centre)."""
-        loc, hwl, ry = lidar_to_camera_boxes(np.asarray(boxes, dtype=np.float64), self.cam_SE3_lidar)
+        loc, hwl, ry = lidar_to_camera_boxes(np.asarray(boxes, dtype=np.float64), self.cam_from_lidar)
         return np.column_stack([loc, ry, hwl[:, 2], hwl[:, 1], hwl[:, 0]])
 
     def lidar_boxes(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """States or measurements (T, >= 7) -> lidar boxes (T, 7)."""
-        return camera_to_lidar_boxes(x[:, 0:3], x[:, [6, 5, 4]], x[:, 3], self.cam_SE3_lidar)
+        return camera_to_lidar_boxes(x[:, 0:3], x[:, [6, 5, 4]], x[:, 3], self.cam_from_lidar)
 
     def velocities(self) -> NDArray[np.float64]:
         """Velocities (T, 3) of the live tracks in the lidar frame (m per frame)."""
-        return self.tracks.x[:, 7:10] @ np.linalg.inv(self.cam_SE3_lidar[:3, :3]).T
+        return self.tracks.x[:, 7:10] @ np.linalg.inv(self.cam_from_lidar[:3, :3]).T
 
     def step(self, frame: FrameInput) -> TrackOutput:
         """Advance by one frame (AB3DMOT's ``track``); returns the tracks reported at this frame."""
@@ -326,7 +327,7 @@ class AB3DMOT:
         z = self.measurements(dets.boxes)
         trk = self.tracks
         ego = frame.lidar_t_SE3_lidar_tm1 if cfg.ego != "off" else None
-        motion = camera_motion(self.cam_SE3_lidar, ego) if ego is not None else None
+        motion = camera_motion(self.cam_from_lidar, ego) if ego is not None else None
         if len(trk.ids):
             if motion is not None and cfg.ego == "state":
                 trk.x, trk.p = compensate_states(trk.x, trk.p, motion, ego.yaw)

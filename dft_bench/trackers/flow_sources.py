@@ -1,4 +1,5 @@
-"""Scene-flow sources for the flow-based trackers, behind one interface.
+"""Scene-flow sources for the flow-based trackers, behind one interface
+(:class:`dft_bench.records.FlowSource`).
 
 A source answers: for the points ``prev.points[point_index]`` of frame t-1 (each inside track box
 ``box_index`` of ``boxes_tm1``), where are they at frame t, as flow (P, 3) in frame t's lidar coordinates
@@ -14,35 +15,16 @@ A source answers: for the points ``prev.points[point_index]`` of frame t-1 (each
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
 from dft_bench.constants import FLOW_SOURCES
-from dft_bench.trackers.common import FrameInput
+from dft_bench.records import FlowSource, FrameInput
 from dft_data.errors import DftInputError
 from dft_data.geometry import points_in_boxes
-
-
-class FlowSource(Protocol):
-    """Flow of selected points of frame t-1 into frame t."""
-
-    name: str
-    needs_gt: bool  # reads prev.gt / cur.gt (labelled boxes)
-    needs_target_scan: bool  # reads cur.points (the scan of frame t)
-
-    def flow(
-        self,
-        prev: FrameInput,
-        cur: FrameInput,
-        point_index: NDArray[np.intp],
-        box_index: NDArray[np.intp],
-        boxes_tm1: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """(P, 3) flow of the points ``prev.points[point_index]``."""
-        ...
 
 
 class OracleFlow:

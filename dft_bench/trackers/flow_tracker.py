@@ -9,19 +9,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dft_bench.trackers.common import (
-    FrameInput,
-    IdCounter,
-    TrackOutput,
-    associate,
-    class_gate,
-)
-from dft_bench.trackers.flow_sources import FlowSource
+from dft_bench.records import FlowSource, FrameInput, TrackOutput
+from dft_bench.trackers.common import IdCounter, associate, class_gate
 from dft_data.geometry import bev_iou, points_in_boxes, transform_boxes
+from dft_data.geometry.bev_grid import grid_indices, rect_grid
 
 
 @dataclass(frozen=True)
@@ -52,43 +46,22 @@ def box_flow_sums(
 GRID_CELL = 2.0  # m, the BEV cell of the candidate filter in :func:`in_box_points`
 
 
-@numba.njit(cache=True)
-def _grid_candidates(
-    points: NDArray[np.float32], cells: NDArray[np.bool_], x0: float, y0: float, inv_cell: float
-) -> NDArray[np.intp]:
-    """Indices of the points (N, >=2) falling in a marked BEV cell of ``cells`` (nx, ny)."""
-    nx, ny = cells.shape
-    out = np.empty(points.shape[0], dtype=np.intp)
-    k = 0
-    for i in range(points.shape[0]):
-        fx = (points[i, 0] - x0) * inv_cell
-        fy = (points[i, 1] - y0) * inv_cell
-        if fx >= 0.0 and fy >= 0.0 and fx < nx and fy < ny and cells[int(fx), int(fy)]:
-            out[k] = i
-            k += 1
-    return out[:k]
-
-
 def in_box_points(
     points: NDArray[np.floating], boxes: NDArray[np.float64]
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The points (N, >=3) inside boxes (T, 7): their indices (P,) and the box each is in (P,), as
     :func:`dft_data.geometry.points_in_boxes` decides (the deepest box wins).
 
-    A BEV grid of the cells touched by the boxes' bounding circles first keeps the candidate points in
-    one pass over the scan, so the exact test runs on a few thousand points instead of a whole scan.
+    The BEV grid of :mod:`dft_data.geometry.bev_grid` over the boxes' bounding squares (of their bounding
+    circles) first keeps the candidate points in one pass over the scan, so the exact test runs on a few
+    thousand points instead of a whole scan.
     """
     pts = np.asarray(points)
     if len(boxes) == 0 or len(pts) == 0:
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    r = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])
-    lo = np.floor((boxes[:, :2] - r[:, None]).min(axis=0) / GRID_CELL) * GRID_CELL
-    first = np.floor((boxes[:, :2] - r[:, None] - lo) / GRID_CELL).astype(np.int64)
-    last = np.floor((boxes[:, :2] + r[:, None] - lo) / GRID_CELL).astype(np.int64)
-    cells = np.zeros(last.max(axis=0) + 1, dtype=np.bool_)
-    for (a, b), (c, d) in zip(first, last, strict=True):
-        cells[a : c + 1, b : d + 1] = True
-    cand = _grid_candidates(pts, cells, float(lo[0]), float(lo[1]), 1.0 / GRID_CELL)
+    r = 0.5 * np.hypot(boxes[:, 3], boxes[:, 4])[:, None]
+    grid, x0, y0 = rect_grid(boxes[:, :2] - r, boxes[:, :2] + r, GRID_CELL)
+    cand = grid_indices(pts, grid, x0, y0, GRID_CELL)
     inside = points_in_boxes(pts[cand], boxes)
     hit = inside >= 0
     return cand[hit].astype(np.intp), inside[hit].astype(np.intp)

@@ -16,10 +16,10 @@ from numpy.typing import NDArray
 
 from dft_bench.constants import TRACKERS
 from dft_bench.detections.sources import load_sequence_detections, sequence_detection_paths
+from dft_bench.records import Detections, FlowSource, FrameInput, GroundTruth, TrackOutput
 from dft_bench.trackers.ab3dmot import AB3DMOT, AB3DMOTConfig
-from dft_bench.trackers.common import Detections, FrameInput, GroundTruth, TrackOutput
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker
-from dft_bench.trackers.flow_sources import FLOW_SOURCES, FlowSource, make_flow_source
+from dft_bench.trackers.flow_sources import FLOW_SOURCES, make_flow_source
 from dft_bench.trackers.flow_tracker import FlowTrackerConfig
 from dft_bench.trackers.translation import TranslationTracker
 from dft_data.errors import DftInputError
@@ -75,13 +75,13 @@ class TrackerSpec:
 def make_tracker(
     spec: TrackerSpec,
     flow_source: FlowSource | None = None,
-    cam_SE3_lidar: NDArray[np.float64] | None = None,
+    cam_from_lidar: NDArray[np.float64] | None = None,
 ) -> Tracker:
     """A fresh tracker for one sequence (``flow_source`` overrides the one named in the spec);
-    ``cam_SE3_lidar`` (4, 4) is the sequence's calibration, the frame AB3DMOT filters in."""
+    ``cam_from_lidar`` (4, 4) is the sequence's calibration, the frame AB3DMOT filters in."""
     if spec.name == "ab3dmot":
         report = "updated" if spec.variant == "updated" else "all"
-        return AB3DMOT(AB3DMOTConfig(min_score=spec.min_score, report=report), cam_SE3_lidar)
+        return AB3DMOT(AB3DMOTConfig(min_score=spec.min_score, report=report), cam_from_lidar)
     source = flow_source or make_flow_source(str(spec.flow))
     cfg = FlowTrackerConfig() if spec.min_score is None else FlowTrackerConfig(min_score=spec.min_score)
     if spec.name == "translation":
@@ -256,7 +256,7 @@ def run_tracker(
         dets = load_sequence_detections(dets_dir, seq, calib)
         if dets and not 0 <= min(dets) <= max(dets) < root.num_frames(seq):
             refuse_frames_outside(dets_dir, seq, root.num_frames(seq))
-        cam = calib.cam_SE3_lidar
+        cam = calib.cam_from_lidar
         if k == 0 and warm_up > 0:
             warm = make_tracker(spec, source, cam)
             track_sequence(root, seq, dets, warm, needs_points, needs_gt, None, warm_up)

@@ -131,7 +131,7 @@ def draw_image(ax: Axes, show: ShowSequence, frame: int, image: NDArray[np.float
     ax.imshow(image, interpolation="nearest")
 
     def boxes2d(boxes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        xyxy, _, visible = project_boxes(boxes, show.calib.cam_SE3_lidar, show.calib.P2, (w, h))
+        xyxy, _, visible = project_boxes(boxes, show.calib.cam_from_lidar, show.calib.P2, (w, h))
         return xyxy, visible
 
     g = show.gt_rows(frame)

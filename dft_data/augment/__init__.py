@@ -24,12 +24,10 @@ from dft_data.augment.global_steps import (
 from dft_data.augment.gt_sampling import GTSampler, accept_sampled, ground_heights
 from dft_data.augment.io import AugmentedDataset, load_augmented, sample_path, write_augmented
 from dft_data.augment.occlusion import occlusion_keep, occlusion_masks, range_cells
-from dft_data.augment.sample import AugmentedPair
 
 __all__ = [
     "AugmentConfig",
     "AugmentedDataset",
-    "AugmentedPair",
     "ClassMotion",
     "GTSampler",
     "GTSampling",

@@ -21,11 +21,10 @@ from dft_data.augment.config import (
 )
 from dft_data.augment.global_steps import LinearMap, apply_map, draw_flip, draw_rotation, draw_scaling
 from dft_data.augment.gt_sampling import GTSampler
-from dft_data.augment.sample import AugmentedPair
 from dft_data.flow.pairs import FramePair
 from dft_data.gtdb.database import GTDatabase
 
-Step = Callable[[AugmentedPair, np.random.Generator], AugmentedPair]
+Step = Callable[[FramePair, np.random.Generator], FramePair]
 Draw = Callable[[np.random.Generator], LinearMap]
 
 
@@ -56,7 +55,7 @@ def build_step(config: StepConfig, gtdb: GTDatabase | None) -> Step:
     if draw is None:
         raise TypeError(f"not an augmentation step config: {config!r}")
 
-    def step(pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
+    def step(pair: FramePair, rng: np.random.Generator) -> FramePair:
         return apply_map(pair, draw(rng))
 
     return step
@@ -65,8 +64,8 @@ def build_step(config: StepConfig, gtdb: GTDatabase | None) -> Step:
 class PairAugmentor:
     """``PairAugmentor(config, gtdb).augment(pair, rng)``: run the steps of ``config`` in order.
 
-    ``pair`` is a :class:`dft_data.flow.pairs.FramePair` or an :class:`AugmentedPair`; it is never
-    modified. ``gtdb`` may be None when the config has no ``gt_sampling`` step.
+    ``pair`` (a :class:`dft_data.flow.pairs.FramePair`) is never modified. ``gtdb`` may be None when the
+    config has no ``gt_sampling`` step.
     """
 
     def __init__(self, config: AugmentConfig, gtdb: GTDatabase | None = None) -> None:
@@ -78,9 +77,13 @@ class PairAugmentor:
             self._plan.append(draw if draw is not None else build_step(s, gtdb))
             self._linear.append(draw is not None)
 
-    def augment(self, pair: FramePair | AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
-        """The augmented pair; all randomness is drawn from ``rng`` in step order."""
-        sample = pair if isinstance(pair, AugmentedPair) else AugmentedPair.from_frame_pair(pair)
+    def augment(self, pair: FramePair, rng: np.random.Generator) -> FramePair:
+        """The augmented pair, its ``pasted1`` / ``pasted2`` set; all randomness is drawn from ``rng`` in
+        step order."""
+        sample = pair
+        if pair.pasted1 is None or pair.pasted2 is None:
+            sample = pair.with_(pasted1=np.zeros(len(pair.boxes1), dtype=bool),
+                                pasted2=np.zeros(len(pair.boxes2), dtype=bool))
         pending: LinearMap | None = None
         for item, linear in zip(self._plan, self._linear, strict=True):
             if linear:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.augment.config import RandomFlip, RandomRotation, RandomScaling
-from dft_data.augment.sample import AugmentedPair
+from dft_data.flow.pairs import FramePair
 from dft_data.geometry import SE3, rot_z, wrap_angle
 
 
@@ -93,7 +93,7 @@ def scaling_map(factor: float) -> LinearMap:
     return LinearMap(np.eye(3) * float(factor), scale=float(factor))
 
 
-def apply_map(pair: AugmentedPair, m: LinearMap) -> AugmentedPair:
+def apply_map(pair: FramePair, m: LinearMap) -> FramePair:
     """Both frames (points, boxes, flow, ego motion ``a E a^-1``) mapped by ``m``."""
     a = m.a
     ego = pair.lidar_t_SE3_lidar_tm1
@@ -109,17 +109,17 @@ def apply_map(pair: AugmentedPair, m: LinearMap) -> AugmentedPair:
     )
 
 
-def flip_x(pair: AugmentedPair) -> AugmentedPair:
+def flip_x(pair: FramePair) -> FramePair:
     """Mirror both frames in the x-z plane: y -> -y, yaw -> -yaw, flow y -> -y."""
     return apply_map(pair, flip_map())
 
 
-def rotate_z(pair: AugmentedPair, angle: float) -> AugmentedPair:
+def rotate_z(pair: FramePair, angle: float) -> FramePair:
     """Rotate both frames by ``angle`` (rad) about the sensor's z axis."""
     return apply_map(pair, rotation_map(angle))
 
 
-def scale(pair: AugmentedPair, factor: float) -> AugmentedPair:
+def scale(pair: FramePair, factor: float) -> FramePair:
     """Scale both frames (points, box centres and sizes, flow) by ``factor`` about the sensor."""
     return apply_map(pair, scaling_map(factor))
 
@@ -140,16 +140,16 @@ def draw_scaling(config: RandomScaling, rng: np.random.Generator) -> LinearMap:
     return scaling_map(rng.uniform(*config.range))
 
 
-def random_flip(pair: AugmentedPair, config: RandomFlip, rng: np.random.Generator) -> AugmentedPair:
+def random_flip(pair: FramePair, config: RandomFlip, rng: np.random.Generator) -> FramePair:
     """Flip along x with probability ``config.probability``."""
     return apply_map(pair, draw_flip(config, rng))
 
 
-def random_rotation(pair: AugmentedPair, config: RandomRotation, rng: np.random.Generator) -> AugmentedPair:
+def random_rotation(pair: FramePair, config: RandomRotation, rng: np.random.Generator) -> FramePair:
     """Rotate about z by an angle uniform in ``config.range_deg``."""
     return apply_map(pair, draw_rotation(config, rng))
 
 
-def random_scaling(pair: AugmentedPair, config: RandomScaling, rng: np.random.Generator) -> AugmentedPair:
+def random_scaling(pair: FramePair, config: RandomScaling, rng: np.random.Generator) -> FramePair:
     """Scale by a factor uniform in ``config.range``."""
     return apply_map(pair, draw_scaling(config, rng))

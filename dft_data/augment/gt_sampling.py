@@ -9,7 +9,7 @@ overlaps (rotated BEV intersection > 0) a box of the same frame, one kept from a
 another candidate of its own group is dropped, never moved. Scene
 points inside pasted boxes are removed; pasted points of t-1 get the exact box-transformation flow
 ``lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1) @ p``; pasted objects get fresh track ids, the same in
-both frames.
+both frames (and their points that id in ``point_track_id`` when the pair has one).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from dft_data.augment.config import GTSampling
 from dft_data.augment.occlusion import occlusion_masks, range_cells
-from dft_data.augment.sample import AugmentedPair
+from dft_data.flow.pairs import FramePair
 from dft_data.geometry import (
     SE3,
     bev_intersection,
@@ -272,7 +272,7 @@ class GTSampler:
         """Eligible database objects (or pairs, for database motion) of class ``cls``."""
         return len(self._pools.get(cls, ()))
 
-    def wanted(self, pair: AugmentedPair) -> list[int]:
+    def wanted(self, pair: FramePair) -> list[int]:
         """Objects drawn per sample group for ``pair``: the group's target minus the objects of its class
         in frame t-1, at most the pool's size and what is left of ``max_objects``, at least 0."""
         out: list[int] = []
@@ -284,7 +284,7 @@ class GTSampler:
             budget -= want
         return out
 
-    def _draw(self, pair: AugmentedPair, rng: np.random.Generator) -> _Candidates:
+    def _draw(self, pair: FramePair, rng: np.random.Generator) -> _Candidates:
         cfg = self.config
         picks: list[NDArray[np.int64]] = []
         classes: list[str] = []
@@ -325,7 +325,7 @@ class GTSampler:
             motion,
         )
 
-    def __call__(self, pair: AugmentedPair, rng: np.random.Generator) -> AugmentedPair:
+    def __call__(self, pair: FramePair, rng: np.random.Generator) -> FramePair:
         cfg = self.config
         cand = self._draw(pair, rng)
         k = len(cand.entry1)
@@ -416,7 +416,7 @@ class GTSampler:
 
     def _paste(
         self,
-        pair: AugmentedPair,
+        pair: FramePair,
         cand: _Candidates,
         b1: NDArray[np.float64],
         b2: NDArray[np.float64],
@@ -426,7 +426,7 @@ class GTSampler:
         keep1: NDArray[np.bool_],
         keep2: NDArray[np.bool_],
         occl: _Occlusion | None,
-    ) -> AugmentedPair:
+    ) -> FramePair:
         """Paste candidates ``kept[sel]`` with boxes ``b1`` / ``b2`` (K, 7) (all candidates) and the points
         ``placed`` of ``kept``; ``keep1`` / ``keep2`` flag the scene points outside the pasted boxes,
         ``occl`` is the occlusion state (or None)."""
@@ -449,8 +449,13 @@ class GTSampler:
         classes = cand.classes[kept]
         pasted1 = pair.pasted1 if pair.pasted1 is not None else np.zeros(len(pair.boxes1), dtype=bool)
         pasted2 = pair.pasted2 if pair.pasted2 is not None else np.zeros(len(pair.boxes2), dtype=bool)
+        point_ids = pair.point_track_id
+        if point_ids is not None:
+            rank = np.cumsum(alive) - 1  # placed candidate -> its row among the pasted ones
+            point_ids = _keep_append(point_ids, keep1, fresh[rank[placed.own1[vis1]]].astype(np.int32))
         return pair.with_(
             points1=_keep_append(pair.points1, keep1, new1),
+            point_track_id=point_ids,
             points2=_keep_append(pair.points2, keep2, new2),
             flow=_keep_append(pair.flow, keep1, flow_new),
             valid=_keep_append(pair.valid, keep1, np.ones(len(new1), dtype=bool)),

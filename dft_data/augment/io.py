@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from dft_data.atomic import write_npz
-from dft_data.augment.sample import AugmentedPair
 from dft_data.errors import DftInputError
+from dft_data.flow.pairs import FramePair
 
 KEYS = (
     "points1",
@@ -32,13 +32,15 @@ def sample_path(out: str | Path, index: int) -> Path:
     return Path(out) / f"{index:06d}.npz"
 
 
-def write_augmented(path: str | Path, pair: AugmentedPair) -> None:
-    """Write one augmented pair atomically (uncompressed npz, byte-identical for identical arrays)."""
-    write_npz(path, **pair.arrays())
+def write_augmented(path: str | Path, pair: FramePair) -> None:
+    """Write one augmented pair atomically: the arrays of :data:`KEYS` (the SPEC's keys; uncompressed npz,
+    byte-identical for identical arrays)."""
+    write_npz(path, **{k: getattr(pair, k) for k in KEYS})
 
 
-def load_augmented(path: str | Path) -> AugmentedPair:
-    """Read an augmented-pair file; a missing key or inconsistent shapes raise :class:`DftInputError`."""
+def load_augmented(path: str | Path) -> FramePair:
+    """Read an augmented-pair file (no ego motion, point track ids or pasted flags: the file has none); a
+    missing key or inconsistent shapes raise :class:`DftInputError`."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -51,13 +53,13 @@ def load_augmented(path: str | Path) -> AugmentedPair:
             raise
         raise DftInputError(path, f"cannot read augmented pair: {e}") from e
     try:
-        return AugmentedPair(**arrays)
+        return FramePair(**arrays)
     except ValueError as e:
         raise DftInputError(path, str(e)) from e
 
 
 class AugmentedDataset:
-    """The augmented pairs of a folder, read on access: ``len(ds)``, ``ds[i] -> AugmentedPair``."""
+    """The augmented pairs of a folder, read on access: ``len(ds)``, ``ds[i] -> FramePair``."""
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
@@ -68,5 +70,5 @@ class AugmentedDataset:
     def __len__(self) -> int:
         return len(self.files)
 
-    def __getitem__(self, index: int) -> AugmentedPair:
+    def __getitem__(self, index: int) -> FramePair:
         return load_augmented(self.files[index])

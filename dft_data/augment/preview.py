@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from numpy.typing import NDArray
 
-from dft_data.augment.sample import AugmentedPair
+from dft_data.flow.pairs import FramePair
 from dft_data.geometry import bev_corners, points_in_boxes
 from dft_data.plotting import (
     OKABE_ITO,
@@ -31,7 +31,7 @@ FLOW = OKABE_ITO["green"]
 ZOOM_ARROWS = 60  # at most this many arrows on the zoomed object: each one stays visible
 
 
-def _zoom_box(pair: AugmentedPair, box_of: NDArray[np.int64], pasted1: NDArray[np.bool_]) -> int | None:
+def _zoom_box(pair: FramePair, box_of: NDArray[np.int64], pasted1: NDArray[np.bool_]) -> int | None:
     """Index of the box of t-1 to zoom on: the pasted one with the most valid points, else any box's."""
     counts = np.bincount(box_of[(box_of >= 0) & pair.valid], minlength=len(pair.boxes1))
     for candidates in (np.flatnonzero(pasted1 & (counts > 0)), np.flatnonzero(counts > 0)):
@@ -41,7 +41,7 @@ def _zoom_box(pair: AugmentedPair, box_of: NDArray[np.int64], pasted1: NDArray[n
 
 
 def save_preview(
-    path: str | Path, pair: AugmentedPair, title: str = "", extent_m: float = 50.0, max_arrows: int = 400
+    path: str | Path, pair: FramePair, title: str = "", extent_m: float = 50.0, max_arrows: int = 400
 ) -> list[Path]:
     """Write PATH.pdf and PATH.png (a ``.png`` / ``.pdf`` suffix on ``path`` is dropped) of ``pair``;
     returns the paths. Left, the whole view (half width ``extent_m``): frame t-1 points dark grey over

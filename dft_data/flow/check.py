@@ -13,21 +13,21 @@ lidar frames (the rotation a label has to reproduce, ego rotation included).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from rich.progress import Progress
 from scipy.spatial import cKDTree
 
 from dft_data.errors import DftInputError
 from dft_data.flow.labels import METHODS, FlowLabels
-from dft_data.flow.pipeline import FlowConfig, job_labels, make_job, read_flow_npz, read_manifest
+from dft_data.flow.pairs import pair_labels
+from dft_data.flow.pipeline import FlowConfig, read_flow_npz, read_manifest
 from dft_data.flow.tracklets import SequenceBoxes, sequence_boxes
-from dft_data.geometry import grow_boxes, points_in_boxes, wrap_angle
+from dft_data.geometry import SE3, points_in_boxes, wrap_angle
 from dft_data.kitti.root import TrackingRoot
 
 HIST_BIN_M = 0.001
@@ -150,10 +150,11 @@ def check_flow(
     compare: bool = False,
     sequences: Sequence[str] | None = None,
     config: CheckConfig = CheckConfig(),
-    progress: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> CheckResult:
     """Check the labels in each of ``flow_dirs`` (`dft flow` outputs) against ``root``; ``compare`` adds
-    the other method, computed on the fly with the same options."""
+    the other method, computed on the fly with the same options. ``progress(done, total)`` is called
+    before the first pair and after each one."""
     root = root if isinstance(root, TrackingRoot) else TrackingRoot(root)
     sources = _sources([Path(d) for d in flow_dirs], compare)
     truth_dir = root.base / "sim_flow"
@@ -169,16 +170,17 @@ def check_flow(
             frames = sorted(int(p.stem) for p in (src.flow_dir / seq).glob("[0-9]" * 6 + ".npz"))
             work.extend((src, seq, f) for f in frames)
     boxes_cache: dict[tuple[str, tuple[str, ...]], SequenceBoxes] = {}
-    with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("flow-check", total=len(work))
-        for src, seq, tm1 in work:
-            key = (seq, src.config.classes)
-            if key not in boxes_cache:
-                boxes_cache[key] = sequence_boxes(root.labels(seq), root.calib(seq), src.config.classes,
-                                                  root.label_path(seq))
-            _check_pair(root, src, seq, tm1, boxes_cache[key], truth_dir if has_truth else None, config,
-                        accs, objects)
-            bar.advance(task)
+    if progress is not None:
+        progress(0, len(work))
+    for done, (src, seq, tm1) in enumerate(work, start=1):
+        key = (seq, src.config.classes)
+        if key not in boxes_cache:
+            boxes_cache[key] = sequence_boxes(root.labels(seq), root.calib(seq), src.config.classes,
+                                              root.label_path(seq))
+        _check_pair(root, src, seq, tm1, boxes_cache[key], truth_dir if has_truth else None, config,
+                    accs, objects)
+        if progress is not None:
+            progress(done, len(work))
 
     rows = [{"source": s, "group": g, "value": v, **a.row()} for (s, g, v), a in accs.items()]
     metrics = _sorted_metrics(pd.DataFrame(rows, columns=METRIC_COLUMNS), [s.name for s in sources], edges)
@@ -216,11 +218,11 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
     p1 = np.asarray(root.read_scan(seq, tm1))
     if stored["flow"].shape[0] != len(p1):
         raise DftInputError(path, f"{stored['flow'].shape[0]} labels for a scan of {len(p1)} points")
-    ego = stored["lidar_t_SE3_lidar_tm1"] if src.ego_known.get(seq, False) else None
+    ego = SE3.from_matrix(stored["lidar_t_SE3_lidar_tm1"]) if src.ego_known.get(seq, False) else None
     if src.stored:
         labels = FlowLabels(stored["flow"], stored["valid"], stored["track_id"])
     else:
-        labels = job_labels(make_job(seq, tm1, t, boxes, ego, src.config), p1)
+        labels = pair_labels(p1, boxes, tm1, t, ego, src.config)
     b0, b1 = boxes.at(tm1), boxes.at(t)
     row_t = {int(k): j for j, k in enumerate(b1.track_ids)}
     cls_of = {int(k): str(c) for k, c in zip(b0.track_ids, b0.classes, strict=True)}
@@ -246,7 +248,7 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
             acc("class", name).add(epe[sel], rel[sel])
         if ego is not None:
             p = p1[v, :3].astype(np.float64)
-            ego_flow = np.einsum("ij,nj->ni", ego[:3, :3], p) + ego[:3, 3] - p
+            ego_flow = ego.transform_from(p) - p
             moving = np.linalg.norm(truth[v] - ego_flow, axis=1) > config.moving_threshold_m
             acc("motion", "moving").add(epe[moving], rel[moving])
             acc("motion", "static").add(epe[~moving], rel[~moving])
@@ -261,7 +263,7 @@ def _check_pair(root: TrackingRoot, src: _Source, seq: str, tm1: int, boxes: Seq
     if not yaw_of:
         return
     p2 = np.asarray(root.read_scan(seq, t))[:, :3].astype(np.float64)
-    in_t = points_in_boxes(p2, grow_boxes(b1.boxes, config.residual_margin_m))
+    in_t = points_in_boxes(p2, b1.boxes, config.residual_margin_m)
     moved = p1[:, :3].astype(np.float64) + labels.flow
     for k, yaw in yaw_of.items():
         mine = (labels.track_id == k) & labels.valid

@@ -12,9 +12,10 @@ position at frame t in frame t's lidar coordinates (ego motion included):
 - anywhere else (background): ``p~ = lidar_t_SE3_lidar_tm1 @ p``, ``valid`` True when the ego motion
   is known, else flow 0 and ``valid`` False.
 
-Membership uses the boxes grown by ``box_margin`` in length and width (not height). A point inside
-several boxes belongs to the box it is deepest in, the rule of :func:`dft_data.geometry.points_in_boxes`
-(smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)`` with the grown half extents, ties to the lower box index).
+Membership uses ``box_margin`` by the project's margin rule (:func:`dft_data.geometry.grow_boxes`: length
+and width grow, the height does not). A point inside several boxes belongs to the box it is deepest in,
+the rule of :func:`dft_data.geometry.points_in_boxes` (smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)`` with
+the grown half extents, ties to the lower box index).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.flow.constants import DEFAULT_BOX_MARGIN, METHODS
-from dft_data.geometry import SE3, as_boxes, box_poses, grow_boxes, points_in_boxes
+from dft_data.geometry import SE3, as_boxes, box_motions, points_in_boxes
 
 Method = Literal["transformation", "translation"]
 
@@ -62,27 +63,15 @@ def _as_ids(ids: NDArray[np.integer], n: int, what: str) -> NDArray[np.int64]:
     return a
 
 
-def box_motions(
-    boxes_tm1: NDArray[np.floating],
-    boxes_t: NDArray[np.floating],
-    method: Method = "transformation",
+def _motions(
+    boxes_tm1: NDArray[np.float64], boxes_t: NDArray[np.float64], method: Method
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Per-box point motion ``p~ = R @ p + t`` between matched boxes (M, 7) at t-1 and t.
-
-    Returns rotations (M, 3, 3) and translations (M, 3). ``transformation`` is the box motion
-    ``lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1)``; ``translation`` is the identity rotation
-    with the centre shift ``c_t - c_tm1``.
-    """
-    b0, b1 = as_boxes(boxes_tm1), as_boxes(boxes_t)
+    """Per-box point motion ``p~ = R @ p + t`` (rotations (M, 3, 3), translations (M, 3)) between matched
+    boxes (M, 7) at t-1 and t: :func:`dft_data.geometry.box_motions` for ``transformation``, the identity
+    rotation with the centre shift ``c_t - c_tm1`` for ``translation``."""
     if method == "transformation":
-        pose0, pose1 = box_poses(b0), box_poses(b1)
-        # inv(pose0) = [R0^T, -R0^T c0]; motion = pose1 @ inv(pose0)
-        r = np.einsum("mij,mkj->mik", pose1[:, :3, :3], pose0[:, :3, :3])
-        t = pose1[:, :3, 3] - np.einsum("mij,mj->mi", r, pose0[:, :3, 3])
-        return r, t
-    if method == "translation":
-        return np.tile(np.eye(3), (b0.shape[0], 1, 1)), b1[:, :3] - b0[:, :3]
-    raise ValueError(f"unknown flow method {method!r}; expected one of {METHODS}")
+        return box_motions(boxes_tm1, boxes_t)
+    return np.tile(np.eye(3), (boxes_tm1.shape[0], 1, 1)), boxes_t[:, :3] - boxes_tm1[:, :3]
 
 
 def compute_flow(
@@ -124,7 +113,7 @@ def compute_flow(
     matched = np.array([int(k) in row_of_id for k in ids0], dtype=bool)
     if matched.any():
         rows_t = np.array([row_of_id[int(k)] for k in ids0[matched]], dtype=np.int64)
-        r, t = box_motions(b0[matched], b1[rows_t], method)
+        r, t = _motions(b0[matched], b1[rows_t], method)
         rot[:m][matched] = r
         trans[:m][matched] = t
         box_valid[:m] = matched
@@ -133,13 +122,13 @@ def compute_flow(
         trans[m] = lidar_t_SE3_lidar_tm1.translation
         box_valid[m] = True
 
-    idx = points_in_boxes(p, grow_boxes(b0, box_margin)) if m else np.full(n, -1, dtype=np.int32)
+    idx = points_in_boxes(p, b0, box_margin) if m else np.full(n, -1, dtype=np.int32)
     excluded = np.zeros(n, dtype=bool)
     if ground_clearance > 0.0 and m:
         j = np.maximum(idx, 0)
         excluded = (idx >= 0) & (p[:, 2] - (b0[j, 2] - b0[j, 5] / 2) < ground_clearance)
     if exclude_boxes_tm1 is not None and len(exclude_boxes_tm1):
-        excluded |= (idx < 0) & (points_in_boxes(p, grow_boxes(exclude_boxes_tm1, box_margin)) >= 0)
+        excluded |= (idx < 0) & (points_in_boxes(p, exclude_boxes_tm1, box_margin) >= 0)
     flow, valid, track_id = label_points(p, idx, rot, trans, box_valid, ids0, excluded)
     return FlowLabels(flow=flow, valid=valid, track_id=track_id)
 

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from dft_data.flow.check import CheckConfig, CheckResult, summarise_objects
 from dft_data.flow.pairs import FramePair
-from dft_data.geometry import SE3, transform_boxes
+from dft_data.geometry import transform_boxes
 from dft_data.plotting import (
     AXIS,
     POINTS_T,
@@ -59,9 +59,11 @@ def plot_pair_bev(pair: FramePair, path: str | Path, extent_m: float | None = No
     if extent_m is None:
         reach = np.abs(pair.boxes2[:, :2]).max() + 5.0 if len(pair.boxes2) else 40.0
         extent_m = float(min(reach, 40.0))
-    ego = SE3.from_matrix(pair.lidar_t_SE3_lidar_tm1)
+    if pair.point_track_id is None:
+        raise ValueError("plot_pair_bev needs the pair's point track ids (a pair of load_pair)")
+    ego = pair.lidar_t_SE3_lidar_tm1
     p1 = pair.points1[:, :3].astype(np.float64)
-    start = ego.transform_from(p1) if pair.ego_known else p1
+    start = ego.transform_from(p1) if ego is not None else p1
     end = p1 + pair.flow
     classes = _track_classes(pair)
     tracks = {int(k): np.flatnonzero((pair.point_track_id == k) & pair.valid)
@@ -70,7 +72,7 @@ def plot_pair_bev(pair: FramePair, path: str | Path, extent_m: float | None = No
     motion = {k: (start[sel].mean(axis=0), end[sel].mean(axis=0)) for k, sel in tracks.items()}
     moving = [k for k, (a, b) in motion.items() if np.linalg.norm(b - a) >= MOVING_M]
     zoom = max(moving, key=lambda k: (len(tracks[k]), -k)) if moving else None
-    boxes1 = transform_boxes(ego, pair.boxes1) if pair.ego_known and len(pair.boxes1) else pair.boxes1
+    boxes1 = transform_boxes(ego, pair.boxes1) if ego is not None and len(pair.boxes1) else pair.boxes1
 
     def draw_scene(ax: Axes, point_size: float, arrows: bool) -> None:
         ax.scatter(pair.points2[:, 0], pair.points2[:, 1], s=point_size, c=POINTS_T, linewidths=0,
@@ -124,7 +126,7 @@ def plot_pair_bev(pair: FramePair, path: str | Path, extent_m: float | None = No
                                     hollow=True),
                         line_handle("black", "none", r"$\rightarrow$", "its flow (per point)", 12),
                         line_handle("black", ":", label="zoom window")]
-        ego_note = "" if pair.ego_known else " (ego motion unknown: not removed from the arrows)"
+        ego_note = "" if ego is not None else " (ego motion unknown: not removed from the arrows)"
         fig.suptitle((title or "flow labels from above") + ego_note)
         fig.legend(handles=handles, loc="outside lower center", ncol=len(axes) * 2, frameon=False)
         return save_figure(fig, path)

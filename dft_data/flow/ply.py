@@ -16,7 +16,6 @@ from numpy.typing import NDArray
 from dft_data.atomic import write_bytes
 from dft_data.errors import DftInputError
 from dft_data.flow.pairs import FramePair
-from dft_data.geometry import SE3
 
 PLY_DTYPE = np.dtype([
     ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
@@ -64,11 +63,11 @@ def read_ply(path: str | Path) -> NDArray:
 
 def pair_vertices(pair: FramePair, vmax: float | None = None) -> NDArray:
     """The PLY vertices of a pair (see the module docstring)."""
-    ego = SE3.from_matrix(pair.lidar_t_SE3_lidar_tm1)
+    ego = pair.lidar_t_SE3_lidar_tm1
     p1 = pair.points1[:, :3].astype(np.float64)
     n1, n2 = len(p1), len(pair.points2)
     v = np.zeros(n1 + n2, dtype=PLY_DTYPE)
-    xyz1 = ego.transform_from(p1) if pair.ego_known else p1
+    xyz1 = ego.transform_from(p1) if ego is not None else p1
     for i, axis in enumerate("xyz"):
         v[axis][:n1] = xyz1[:, i]
         v[axis][n1:] = pair.points2[:, i]

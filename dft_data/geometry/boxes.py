@@ -38,8 +38,12 @@ def as_boxes(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
 
 
 def grow_boxes(boxes: NDArray[np.floating], margin: float) -> NDArray[np.float64]:
-    """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side, height unchanged: the
-    project's box margin (the bottom face lies on the ground, so growing the height takes ground points)."""
+    """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side, height unchanged.
+
+    This is the project's one box-margin rule: every ``margin`` of a box (``points_in_boxes(margin=)``, the
+    flow labels' and hard sets' ``box_margin``) grows length and width only, never the height (the bottom
+    face lies on the ground, so growing the height takes ground points). The label default is
+    :data:`dft_data.flow.constants.DEFAULT_BOX_MARGIN`; geometry functions default to 0 (the exact box)."""
     b = as_boxes(boxes).copy() if len(boxes) else np.zeros((0, 7))
     b[:, 3:5] += 2.0 * margin
     return b
@@ -59,7 +63,7 @@ def bev_corners(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
 
 
 def box_poses(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
-    """``lidar_SE3_box`` matrices (M, 4, 4) of boxes (M, 7)."""
+    """``lidar_from_box`` matrices (M, 4, 4) of boxes (M, 7)."""
     b = as_boxes(boxes)
     m = np.tile(np.eye(4), (b.shape[0], 1, 1))
     m[:, :3, :3] = rot_z(b[:, 6])
@@ -68,7 +72,7 @@ def box_poses(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
 
 
 def box_pose(box: NDArray[np.floating]) -> SE3:
-    """``lidar_SE3_box`` of one box (7,)."""
+    """``lidar_from_box`` (4, 4) of one box (7,)."""
     b = as_boxes(box)[0]
     return SE3.from_yaw(b[6], b[:3])
 
@@ -89,6 +93,22 @@ def box_motion(box_tm1: NDArray[np.floating], box_t: NDArray[np.floating]) -> SE
     in frame t coordinates: ``Rz(yaw_t - yaw_tm1) (p - c_tm1) + c_t``.
     """
     return box_pose(box_t) @ box_pose(box_tm1).inverse()
+
+
+def box_motions(
+    boxes_tm1: NDArray[np.floating], boxes_t: NDArray[np.floating]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`box_motion` of M matched boxes (M, 7) at once, as rotations (M, 3, 3) and translations (M, 3):
+    ``p~ = R @ p + t`` with ``[R | t] = lidar_t_SE3_box_t @ inv(lidar_tm1_SE3_box_tm1)``."""
+    b0 = as_boxes(boxes_tm1) if len(boxes_tm1) else np.zeros((0, 7))
+    b1 = as_boxes(boxes_t) if len(boxes_t) else np.zeros((0, 7))
+    if b0.shape != b1.shape:
+        raise ValueError(f"box_motions needs matched boxes, got {b0.shape} and {b1.shape}")
+    pose0, pose1 = box_poses(b0), box_poses(b1)
+    # inv(pose0) = [R0^T | -R0^T c0], so the motion is [R1 R0^T | c1 - R1 R0^T c0].
+    rot = np.einsum("mij,mkj->mik", pose1[:, :3, :3], pose0[:, :3, :3])
+    trans = pose1[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose0[:, :3, 3])
+    return rot, trans
 
 
 def points_to_box_local(points: NDArray[np.floating], box: NDArray[np.floating]) -> NDArray[np.float64]:
@@ -112,7 +132,7 @@ def _points_in_boxes_kernel(
         prm[j, 2] = boxes[j, 2]
         prm[j, 3] = hl
         prm[j, 4] = hw
-        prm[j, 5] = boxes[j, 5] * 0.5 + margin
+        prm[j, 5] = boxes[j, 5] * 0.5
         prm[j, 6] = np.cos(boxes[j, 6])
         prm[j, 7] = np.sin(boxes[j, 6])
         prm[j, 8] = np.sqrt(hl * hl + hw * hw)
@@ -152,12 +172,11 @@ def points_in_boxes(
 ) -> NDArray[np.int32]:
     """Index of the box holding each point: (N,) int32, -1 for none.
 
-    points: (N, >=3) lidar frame (only x, y, z are read); boxes: (M, 7); ``margin`` (m) grows every
-    half-extent, height included (the project's label margin grows length and width only: pass
-    ``grow_boxes(boxes, margin)`` instead). Boundary rule: a point on a face is inside
-    (``|local| <= half extent + margin``).
-    A point inside several boxes goes to the one it is deepest in: the smallest
-    ``max(|lx|/hl, |ly|/hw, |lz|/hh)``, ties to the lower box index.
+    points: (N, >=3) lidar frame (only x, y, z are read); boxes: (M, 7); ``margin`` (m) grows length and
+    width on each side, not the height (the rule of :func:`grow_boxes`: the same answer as
+    ``points_in_boxes(points, grow_boxes(boxes, margin))``, bit for bit). Boundary rule: a point on a face
+    is inside (``|local| <= half extent``, the grown one). A point inside several boxes goes to the one
+    it is deepest in: the smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)``, ties to the lower box index.
     """
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
@@ -171,12 +190,19 @@ def points_in_boxes(
     return _points_in_boxes_kernel(pts, b, float(margin))
 
 
+def _half_extents(boxes: NDArray[np.float64], margin: float) -> NDArray[np.float64]:
+    """Half extents (M, 3) of boxes (M, 7) with ``margin`` added to length and width (:func:`grow_boxes`)."""
+    half = boxes[:, 3:6] * 0.5
+    half[:, :2] += margin
+    return half
+
+
 def points_in_boxes_mask(
     points: NDArray[np.floating], boxes: NDArray[np.floating], margin: float = 0.0
 ) -> NDArray[np.bool_]:
     """Membership (N, M) bool of every point in every box, by plain numpy broadcasting.
 
-    The reference implementation of :func:`points_in_boxes` (same boundary rule).
+    The reference implementation of :func:`points_in_boxes` (same margin and boundary rules).
     """
     pts = np.asarray(points, dtype=np.float64)[:, :3]
     b = as_boxes(boxes) if len(boxes) else np.zeros((0, 7))
@@ -184,7 +210,7 @@ def points_in_boxes_mask(
     c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
     lx = d[..., 0] * c + d[..., 1] * s
     ly = -d[..., 0] * s + d[..., 1] * c
-    half = b[:, 3:6] * 0.5 + margin
+    half = _half_extents(b, margin)
     return (np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])
 
 
@@ -201,7 +227,7 @@ def points_in_boxes_reference(
     c, s = np.cos(b[:, 6]), np.sin(b[:, 6])
     lx = d[..., 0] * c + d[..., 1] * s
     ly = -d[..., 0] * s + d[..., 1] * c
-    half = b[:, 3:6] * 0.5 + margin
+    half = _half_extents(b, margin)
     depth = np.maximum.reduce(
         [np.abs(lx) / half[:, 0], np.abs(ly) / half[:, 1], np.abs(d[..., 2]) / half[:, 2]]
     )

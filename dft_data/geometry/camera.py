@@ -1,7 +1,7 @@
 """Camera <-> lidar boxes, alpha, and the projection of 3D boxes to clipped 2D image boxes.
 
 KITTI camera labels give ``h w l``, the bottom centre ``x y z`` in the rectified camera frame and ``ry``
-about camera +y. Per the SPEC: ``centre = inv(cam_SE3_lidar) @ (x, y - h/2, z)`` and
+about camera +y. Per the SPEC: ``centre = inv(cam_from_lidar) @ (x, y - h/2, z)`` and
 ``yaw = -(ry + pi/2)``; the inverse is exact, so labels round-trip.
 """
 
@@ -24,27 +24,27 @@ def camera_to_lidar_boxes(
     location: NDArray[np.floating],
     dimensions_hwl: NDArray[np.floating],
     ry: NDArray[np.floating],
-    cam_SE3_lidar: NDArray[np.floating],
+    cam_from_lidar: NDArray[np.floating],
 ) -> NDArray[np.float64]:
     """Lidar boxes (N, 7) from camera labels: location (N, 3) bottom centre, dimensions (N, 3) as h w l,
-    ry (N,); ``cam_SE3_lidar`` (4, 4) is ``R_rect @ Tr_velo_to_cam``."""
+    ry (N,); ``cam_from_lidar`` (4, 4) is ``R_rect @ Tr_velo_to_cam``."""
     loc = np.asarray(location, dtype=np.float64).reshape(-1, 3)
     hwl = np.asarray(dimensions_hwl, dtype=np.float64).reshape(-1, 3)
     ry = np.asarray(ry, dtype=np.float64).reshape(-1)
     centre_cam = loc.copy()
     centre_cam[:, 1] -= hwl[:, 0] * 0.5
-    lidar_SE3_cam = np.linalg.inv(np.asarray(cam_SE3_lidar, dtype=np.float64))
-    centre = _apply(lidar_SE3_cam, centre_cam)
+    lidar_from_cam = np.linalg.inv(np.asarray(cam_from_lidar, dtype=np.float64))
+    centre = _apply(lidar_from_cam, centre_cam)
     yaw = wrap_angle(-(ry + np.pi / 2))
     return np.column_stack([centre, hwl[:, 2], hwl[:, 1], hwl[:, 0], yaw])
 
 
 def lidar_to_camera_boxes(
-    boxes: NDArray[np.floating], cam_SE3_lidar: NDArray[np.floating]
+    boxes: NDArray[np.floating], cam_from_lidar: NDArray[np.floating]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Inverse of :func:`camera_to_lidar_boxes`: (location (N, 3), dimensions h w l (N, 3), ry (N,))."""
     b = as_boxes(boxes) if len(boxes) else np.zeros((0, 7))
-    centre_cam = _apply(np.asarray(cam_SE3_lidar, dtype=np.float64), b[:, :3])
+    centre_cam = _apply(np.asarray(cam_from_lidar, dtype=np.float64), b[:, :3])
     loc = centre_cam.copy()
     loc[:, 1] += b[:, 5] * 0.5
     hwl = b[:, [5, 4, 3]]
@@ -66,7 +66,7 @@ _EDGES = np.array(
 
 def project_boxes(
     boxes: NDArray[np.floating],
-    cam_SE3_lidar: NDArray[np.floating],
+    cam_from_lidar: NDArray[np.floating],
     P2: NDArray[np.floating],
     image_size: tuple[int, int] = KITTI_IMAGE_SIZE,
     near: float = 0.1,
@@ -83,7 +83,7 @@ def project_boxes(
     n = len(b)
     w, h = image_size
     P2 = np.asarray(P2, dtype=np.float64)
-    cam = _apply(np.asarray(cam_SE3_lidar, dtype=np.float64), box_corners(b).reshape(-1, 3)).reshape(n, 8, 3)
+    cam = _apply(np.asarray(cam_from_lidar, dtype=np.float64), box_corners(b).reshape(-1, 3)).reshape(n, 8, 3)
     a = cam[:, _EDGES[:, 0]]  # (N, 12, 3)
     c = cam[:, _EDGES[:, 1]]
     za, zc = a[..., 2], c[..., 2]

@@ -1,5 +1,10 @@
 """Rigid transforms named ``dst_SE3_src``: ``lidar_t_SE3_lidar_tm1.transform_from(p)`` maps points of
-frame t-1 into frame t's lidar coordinates."""
+frame t-1 into frame t's lidar coordinates.
+
+A ``*_SE3_*`` name always holds an :class:`SE3` (None where the transform is unknown); (4, 4) matrices
+appear only at file boundaries (``SE3.from_matrix`` / ``as_matrix``), and a matrix kept as an array (a
+general, non-rigid one, or a stack of poses (F, 4, 4)) is named ``dst_from_src`` (``Calib.cam_from_lidar``,
+``world_from_lidar``)."""
 
 from __future__ import annotations
 

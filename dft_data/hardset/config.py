@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN
+from dft_data.flow.constants import DEFAULT_BOX_MARGIN
 from dft_data.kitti.labels import TRACKING_TYPES
 
 DISTRIBUTIONS = ("uniform", "gaussian")
@@ -22,9 +22,9 @@ class HardsetConfig:
     yaw ~ N(0, sigma_yaw_deg^2) deg, unclipped unless ``clip_sigmas`` is set: then each of dx, dy and yaw
     is redrawn until it lies within ``clip_sigmas`` standard deviations (a truncated normal).
 
-    ``box_margin`` (m) grows every box for deciding which points belong to it (they move with it) and
-    which scene points a moved box must clear; the flow labeller's default, so ``dft flow`` with its
-    default margin sees exactly the points that moved.
+    ``box_margin`` (m, the project's margin rule: length and width, not height) grows every box for
+    deciding which points belong to it (they move with it) and which scene points a moved box must clear;
+    the flow labeller's default, so ``dft flow`` with its default margin sees exactly the points that moved.
     ``classes``: label types to perturb (None = every type but DontCare), matched case-insensitively.
     A draw that would make a box overlap another in BEV is redrawn up to ``max_tries`` times in all;
     then the last draw is halved up to ``max_halvings`` times, and if it still overlaps the target

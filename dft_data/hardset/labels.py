@@ -66,8 +66,8 @@ def rewrite_labels(
     if len(rows) == 0:
         return out, 0
     new = lidar_boxes_to_labels(boxes_new, calib, types=out["type"].to_numpy()[rows], image_size=image_size)
-    _, share_old, _ = project_boxes(boxes_old, calib.cam_SE3_lidar, calib.P2, image_size)
-    _, share_new, visible = project_boxes(boxes_new, calib.cam_SE3_lidar, calib.P2, image_size)
+    _, share_old, _ = project_boxes(boxes_old, calib.cam_from_lidar, calib.P2, image_size)
+    _, share_new, visible = project_boxes(boxes_new, calib.cam_from_lidar, calib.P2, image_size)
     for c in _REWRITTEN:
         col = out[c].to_numpy(np.float64).copy()
         col[rows] = new[c].to_numpy()

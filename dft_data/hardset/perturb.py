@@ -12,7 +12,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from dft_data.geometry import bev_intersection, box_poses, grow_boxes, points_in_boxes, wrap_angle
+from dft_data.geometry import bev_intersection, box_motions, grow_boxes, points_in_boxes, wrap_angle
 from dft_data.hardset.config import HardsetConfig
 from dft_data.hardset.grid import near_indices
 
@@ -166,10 +166,9 @@ def move_points(
     """Carry each box's points (N, 4) rigidly from boxes_old (M, 7) to boxes_new (M, 7) and drop the points
     that end up inside a box other than their own, so every box holds only its object.
 
-    Ownership follows :func:`dft_data.geometry.points_in_boxes` on the boxes with length and width grown
-    by ``margin`` (m) on each side, height unchanged (the flow labeller's rule, so ``dft flow`` sees exactly
-    the points that moved), before and after the move (faces inside, deepest box wins); a point of box j
-    moves by
+    Ownership follows :func:`dft_data.geometry.points_in_boxes` with ``margin`` (m; the project's margin
+    rule, the flow labeller's, so ``dft flow`` sees exactly the points that moved), before and after the
+    move (faces inside, deepest box wins); a point of box j moves by
     ``box_motion(old_j, new_j)``, i.e. ``Rz(dyaw) (p - c_old) + c_new``. Only the points that
     :func:`dft_data.hardset.grid.near_indices` finds near a box are examined; the others are in no box
     before or after and are copied as they are (one pass assembles the output).
@@ -185,12 +184,9 @@ def move_points(
         return MovedScan(src.copy(), keep, 0)
     cand = near_indices(src, grow_boxes(np.concatenate([old, new]), margin))
     pts = src[cand]
-    owner = points_in_boxes(pts, grow_boxes(old, margin))
+    owner = points_in_boxes(pts, old, margin)
     changed = np.any(old != new, axis=1)
-    pose_old, pose_new = box_poses(old), box_poses(new)
-    # box_motion of every box at once: lidar_SE3_box_new @ inv(lidar_SE3_box_old) = [Rz(dyaw) | t].
-    rot = np.einsum("mij,mkj->mik", pose_new[:, :3, :3], pose_old[:, :3, :3])
-    trans = pose_new[:, :3, 3] - np.einsum("mij,mj->mi", rot, pose_old[:, :3, 3])
+    rot, trans = box_motions(old, new)  # yaw-only boxes: rot = Rz(dyaw)
     replace = _move_kernel(pts, owner, changed, rot[:, 0, 0].copy(), rot[:, 1, 0].copy(), trans)
     grown = grow_boxes(new, margin)
     new_owner = points_in_boxes(pts, grown)

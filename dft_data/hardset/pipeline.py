@@ -3,16 +3,15 @@
 Output ``OUT/training/{velodyne/SSSS/FFFFFF.bin, label_02/SSSS.txt, calib/SSSS.txt, oxts/SSSS.txt}`` plus
 ``OUT/perturbations.csv`` and ``OUT/manifest.json``. Perturbations are drawn from
 ``numpy.random.default_rng([seed, int(seq), frame])`` in the parent process (cheap: labels only), so
-the files are byte-identical for any number of scan workers. Every file is written atomically; a rerun
-into the same OUT with the same options and inputs skips the scans already written.
+the files are byte-identical for any number of scan workers, local or on Dask. Each scan is one unit of
+:mod:`dft_data.jobs` (labels, calib, oxts and the CSV are written by the parent before the scans); every
+file is written atomically, and the job layer's rerun rule applies: the same options and inputs skip the
+scans already written, others are refused unless ``overwrite``.
 """
 
 from __future__ import annotations
 
-import json
-import multiprocessing
-from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,13 +19,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dft_data.atomic import write_bytes, write_json, write_text
+from dft_data.atomic import write_bytes, write_text
 from dft_data.errors import DftInputError
 from dft_data.hardset.config import HardsetConfig
 from dft_data.hardset.labels import rewrite_labels
 from dft_data.hardset.perturb import move_points, perturb_frame
+from dft_data.jobs import Job, Progress, Record, Unit, run_job
 from dft_data.kitti.labels import labels_to_lidar_boxes, write_tracking_labels
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import normalise_sequence
@@ -35,6 +34,8 @@ from dft_data.kitti.velodyne import POINT_BYTES, read_velodyne, write_velodyne
 MANIFEST_VERSION = 1
 CSV_COLUMNS = ("seq", "frame", "track_id", "dx_m", "dy_m", "dyaw_deg")
 _COUNT_KEYS = ("frames", "targets", "redraws", "halvings", "reduced", "unmoved", "left_image")
+#: Expected seconds of one scan (read, move the object points, write), for the pool threshold.
+SCAN_SECONDS = 0.02
 
 
 @dataclass(frozen=True)
@@ -123,20 +124,13 @@ def plan_sequence(
     return SequencePlan(seq, new_labels, table, counts, jobs)
 
 
-def rewrite_scan(job: ScanJob) -> None:
-    """Read one scan, move its objects' points with their boxes and write it atomically."""
-    moved = move_points(read_velodyne(job.src), job.boxes_old, job.boxes_new, job.margin)
+def rewrite_scan(job: ScanJob) -> Record:
+    """Read one scan, move its objects' points with their boxes and write it atomically; returns the
+    points read and written (``points_in``, ``points_out``)."""
+    points = read_velodyne(job.src)
+    moved = move_points(points, job.boxes_old, job.boxes_new, job.margin)
     write_velodyne(job.dst, moved.points)
-
-
-def rewrite_scan_in_worker(job: ScanJob) -> tuple[str, str, int | None] | None:
-    """:func:`rewrite_scan` in a pool worker: bad input comes back as ``(path, message, line)``, since the
-    exception itself does not survive pickling; None on success."""
-    try:
-        rewrite_scan(job)
-    except DftInputError as e:
-        return str(e.path), e.message, e.line
-    return None
+    return {"points_in": len(points), "points_out": len(moved.points)}
 
 
 def format_perturbations(tables: Iterable[pd.DataFrame]) -> str:
@@ -164,99 +158,20 @@ def _scan_points(path: Path) -> int:
     return path.stat().st_size // POINT_BYTES
 
 
-def _check_resume(manifest_path: Path, head: dict[str, Any]) -> bool:
-    """True when OUT holds (part of) this very hard set; an OUT made otherwise is an error."""
-    if not manifest_path.is_file():
-        return False
-    try:
-        old = json.loads(manifest_path.read_text())
-    except (OSError, ValueError) as e:
-        raise DftInputError(manifest_path, f"existing manifest is unreadable: {e}") from e
-    if not isinstance(old, dict) or any(old.get(k) != v for k, v in head.items()):
-        raise DftInputError(
-            manifest_path,
-            "OUT holds a hard set made with other options or inputs; choose a new OUT or remove it",
-        )
-    return True
+def _recount(unit: Unit) -> Record:
+    return {"points_in": _scan_points(unit.payload.src), "points_out": _scan_points(unit.payload.dst)}
 
 
-def _progress(enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        disable=not enabled,
-    )
-
-
-def make_hardset(
-    root: str | Path,
-    out: str | Path,
-    sequences: Iterable[str],
-    config: HardsetConfig,
-    seed: int,
-    workers: int = 1,
-    progress: bool = True,
+def _summary(
+    tr: TrackingRoot, plans: Sequence[SequencePlan], records: Mapping[str, Record]
 ) -> dict[str, Any]:
-    """Write the hard set of ``sequences`` of the tracking root ``root`` to ``out``; returns the manifest.
-
-    A root with labels and calib but no scans gives a label-only hard set (labels, calib, oxts if any,
-    perturbations.csv, manifest). ``workers`` processes rewrite the scans; the output does not depend on it.
-    """
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    tr = TrackingRoot(root)
-    out = Path(out)
-    if out.resolve() == tr.path.resolve() or out.resolve() == tr.base.resolve():
-        raise DftInputError(out, "OUT must differ from ROOT")
-    seqs = sorted({normalise_sequence(s) for s in sequences})
-    if not seqs:
-        raise DftInputError(tr.path, "no sequences to perturb")
-    base = out / "training"
-    head = {
-        "version": MANIFEST_VERSION,
-        "method": config.dist,
-        "options": {**config.as_dict(), "seed": int(seed)},
-        "inputs": {"root": str(tr.path.resolve()), "sequences": seqs},
-    }
-    manifest_path = out / "manifest.json"
-    resuming = _check_resume(manifest_path, head)
-
-    plans: list[SequencePlan] = []
-    with _progress(progress) as bar:
-        task = bar.add_task("perturbing labels", total=len(seqs))
-        for seq in seqs:
-            plans.append(plan_sequence(tr, seq, config, seed, base))
-            bar.advance(task)
-        write_json(manifest_path, {**head, "complete": False})  # after parsing: bad input writes nothing
-        for p in plans:
-            write_tracking_labels(base / "label_02" / f"{p.seq}.txt", p.labels)
-            write_bytes(base / "calib" / f"{p.seq}.txt", tr.calib_path(p.seq).read_bytes())
-            if tr.has_oxts(p.seq):
-                write_bytes(base / "oxts" / f"{p.seq}.txt", tr.oxts_path(p.seq).read_bytes())
-        write_text(out / "perturbations.csv", format_perturbations(p.perturbations for p in plans))
-
-        jobs = [j for p in plans for j in p.jobs]
-        todo = [j for j in jobs if not (resuming and j.dst.is_file())]
-        task = bar.add_task("moving points", total=len(jobs), completed=len(jobs) - len(todo))
-        if workers == 1 or len(todo) <= 1:
-            for j in todo:
-                rewrite_scan(j)
-                bar.advance(task)
-        else:
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload([__name__])  # workers fork with numpy / numba already imported
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                for fut in as_completed([pool.submit(rewrite_scan_in_worker, j) for j in todo]):
-                    error = fut.result()
-                    if error is not None:
-                        pool.shutdown(cancel_futures=True)
-                        raise DftInputError(*error)
-                    bar.advance(task)
-
-    manifest = {**head, "complete": True, "sequences": {}, "counts": {}}
+    """The manifest's ``sequences`` and ``counts`` (over every scan finished so far)."""
+    sequences: dict[str, dict[str, Any]] = {}
     total: dict[str, int] = {}
     for p in plans:
-        points_in = sum(_scan_points(j.src) for j in p.jobs)
-        points_out = sum(_scan_points(j.dst) for j in p.jobs)
+        done = [records[_key(j)] for j in p.jobs if _key(j) in records]
+        points_in = sum(r["points_in"] for r in done)
+        points_out = sum(r["points_out"] for r in done)
         entry: dict[str, Any] = {
             **p.counts,
             "scans": len(p.jobs),
@@ -268,10 +183,74 @@ def make_hardset(
             "points_removed": points_in - points_out,
             "label_rows": len(p.labels),
         }
-        manifest["sequences"][p.seq] = entry
+        sequences[p.seq] = entry
         for k, v in entry.items():
             if isinstance(v, int) and not isinstance(v, bool):
                 total[k] = total.get(k, 0) + v
-    manifest["counts"] = total
-    write_json(manifest_path, manifest)
-    return manifest
+    return {"sequences": sequences, "counts": total}
+
+
+def _key(job: ScanJob) -> str:
+    return f"{job.seq}/{job.frame:06d}"
+
+
+def _write_labels(tr: TrackingRoot, out: Path, plans: Sequence[SequencePlan]) -> None:
+    base = out / "training"
+    for p in plans:
+        write_tracking_labels(base / "label_02" / f"{p.seq}.txt", p.labels)
+        write_bytes(base / "calib" / f"{p.seq}.txt", tr.calib_path(p.seq).read_bytes())
+        if tr.has_oxts(p.seq):
+            write_bytes(base / "oxts" / f"{p.seq}.txt", tr.oxts_path(p.seq).read_bytes())
+    write_text(out / "perturbations.csv", format_perturbations(p.perturbations for p in plans))
+
+
+def hardset_job(
+    tr: TrackingRoot, out: str | Path, config: HardsetConfig, sequences: Iterable[str] | None = None,
+    seed: int = 0,
+) -> Job:
+    """The job of the hard set of ``sequences`` (default: all of ``tr``): labels perturbed here (bad input
+    raises before anything is written), one unit per scan."""
+    out = Path(out)
+    if out.resolve() == tr.path.resolve() or out.resolve() == tr.base.resolve():
+        raise DftInputError(out, "OUT must differ from ROOT")
+    seqs = sorted({normalise_sequence(s) for s in (tr.sequences() if sequences is None else sequences)})
+    if not seqs:
+        raise DftInputError(tr.path, "no sequences to perturb")
+    base = out / "training"
+    plans = [plan_sequence(tr, seq, config, seed, base) for seq in seqs]
+    files = ["perturbations.csv"]
+    for p in plans:
+        files += [f"training/label_02/{p.seq}.txt", f"training/calib/{p.seq}.txt"]
+        files += [f"training/oxts/{p.seq}.txt"] if tr.has_oxts(p.seq) else []
+    jobs = [j for p in plans for j in p.jobs]
+    units = [Unit(_key(j), (f"training/velodyne/{j.seq}/{j.frame:06d}.bin",), j) for j in jobs]
+    return Job(
+        command="hardset", method=config.dist, options={**config.as_dict(), "seed": int(seed)},
+        inputs={"root": str(tr.path.resolve()), "sequences": seqs}, out=out, units=units, fn=rewrite_scan,
+        summarise=lambda records: _summary(tr, plans, records), recount=_recount, files=tuple(files),
+        prepare=lambda: _write_labels(tr, out, plans), unit_seconds=SCAN_SECONDS, version=MANIFEST_VERSION,
+    )
+
+
+def make_hardset(
+    root: TrackingRoot,
+    out: str | Path,
+    config: HardsetConfig,
+    *,
+    sequences: Iterable[str] | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    scheduler: str | None = None,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Write the hard set of ``sequences`` (default: all) of the tracking root ``root`` to ``out``;
+    returns the manifest.
+
+    A root with labels and calib but no scans gives a label-only hard set (labels, calib, oxts if any,
+    perturbations.csv, manifest). ``workers`` processes (or the Dask ``scheduler``) rewrite the scans;
+    the output does not depend on them. Rerun rule, ``overwrite`` and ``progress(done, total)`` (scans)
+    are :func:`dft_data.jobs.run_job`'s.
+    """
+    job = hardset_job(root, out, config, sequences, seed)
+    return run_job(job, workers=workers, scheduler=scheduler, overwrite=overwrite, progress=progress).manifest

@@ -46,8 +46,10 @@ class Calib:
     Tr_imu_to_velo: NDArray[np.float64]
 
     @property
-    def cam_SE3_lidar(self) -> NDArray[np.float64]:
-        """(4, 4) map from lidar to the rectified camera frame: ``R_rect @ Tr_velo_to_cam``."""
+    def cam_from_lidar(self) -> NDArray[np.float64]:
+        """(4, 4) matrix from lidar to the rectified camera frame, ``R_rect @ Tr_velo_to_cam``: a general
+        (affine) matrix, not an :class:`SE3` (the file's rotations are orthonormal only to their printed
+        digits, and the label conversions must invert exactly what the files say)."""
         r = np.eye(4)
         r[:3, :3] = self.R_rect
         t = np.eye(4)
@@ -55,9 +57,9 @@ class Calib:
         return r @ t
 
     @property
-    def lidar_SE3_cam(self) -> NDArray[np.float64]:
-        """(4, 4) inverse of :attr:`cam_SE3_lidar` (a general inverse: R_rect need not be orthonormal)."""
-        return np.linalg.inv(self.cam_SE3_lidar)
+    def lidar_from_cam(self) -> NDArray[np.float64]:
+        """(4, 4) general inverse of :attr:`cam_from_lidar` (not rigid: R_rect need not be orthonormal)."""
+        return np.linalg.inv(self.cam_from_lidar)
 
     @property
     def lidar_SE3_imu(self) -> SE3:
@@ -66,7 +68,7 @@ class Calib:
     def lidar_to_image(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
         """Project lidar points (N, 3) with P2; returns (N, 3): u, v and camera depth."""
         p = np.asarray(points, dtype=np.float64)
-        cam = p @ self.cam_SE3_lidar[:3, :3].T + self.cam_SE3_lidar[:3, 3]
+        cam = p @ self.cam_from_lidar[:3, :3].T + self.cam_from_lidar[:3, 3]
         uvw = cam @ self.P2[:, :3].T + self.P2[:, 3]
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = uvw[:, :2] / uvw[:, 2:3]

@@ -10,8 +10,7 @@ like any other row, and are the only rows allowed box dimensions <= 0.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -215,75 +214,6 @@ def write_object_labels(path: str | Path, df: pd.DataFrame, precision: int = 6) 
     write_text(path, _format_labels(df, OBJECT_COLUMNS, precision))
 
 
-@dataclass(frozen=True)
-class LabelRow:
-    """One tracking label row; ``score`` is None for ground truth (17 columns)."""
-
-    frame: int
-    track_id: int
-    type: str
-    truncated: float
-    occluded: int
-    alpha: float
-    x1: float
-    y1: float
-    x2: float
-    y2: float
-    h: float
-    w: float
-    l: float  # noqa: E741  (KITTI's name for the length)
-    x: float
-    y: float
-    z: float
-    ry: float
-    score: float | None = None
-
-    @property
-    def bbox(self) -> tuple[float, float, float, float]:
-        """2D box ``(x1, y1, x2, y2)`` in image pixels."""
-        return (self.x1, self.y1, self.x2, self.y2)
-
-    @property
-    def location(self) -> tuple[float, float, float]:
-        """Bottom centre ``(x, y, z)`` in the rectified camera frame."""
-        return (self.x, self.y, self.z)
-
-    @property
-    def dimensions(self) -> tuple[float, float, float]:
-        """``(h, w, l)`` in metres."""
-        return (self.h, self.w, self.l)
-
-
-def iter_label_rows(df: pd.DataFrame) -> Iterator[LabelRow]:
-    """Typed records of a tracking label DataFrame, in row order."""
-    has_score = "score" in df.columns
-    for rec in df[LABEL_COLUMNS + (["score"] if has_score else [])].itertuples(index=False):
-        yield LabelRow(
-            frame=int(rec.frame), track_id=int(rec.track_id), type=str(rec.type),
-            truncated=float(rec.truncated), occluded=int(rec.occluded), alpha=float(rec.alpha),
-            x1=float(rec.x1), y1=float(rec.y1), x2=float(rec.x2), y2=float(rec.y2),
-            h=float(rec.h), w=float(rec.w), l=float(rec.l),
-            x=float(rec.x), y=float(rec.y), z=float(rec.z), ry=float(rec.ry),
-            score=float(rec.score) if has_score else None,
-        )
-
-
-def label_rows_to_frame(rows: Sequence[LabelRow]) -> pd.DataFrame:
-    """DataFrame of typed records (the inverse of :func:`iter_label_rows`); ``score`` kept if all have one."""
-    with_score = bool(rows) and all(r.score is not None for r in rows)
-    cols = LABEL_COLUMNS + (["score"] if with_score else [])
-    if not rows:
-        return _empty(cols)
-    names = [f.name for f in fields(LabelRow)]
-    df = pd.DataFrame([[getattr(r, n) for n in names] for r in rows], columns=names)[cols]
-    return df.astype({c: np.int64 for c in _INT_COLUMNS} | {"type": str})
-
-
-def read_tracking_label_rows(path: str | Path) -> list[LabelRow]:
-    """A ``label_02`` file as typed records."""
-    return list(iter_label_rows(read_tracking_labels(path)))
-
-
 def labels_to_lidar_boxes(df: pd.DataFrame, calib: Calib) -> NDArray[np.float64]:
     """Lidar boxes (M, 7) ``(x, y, z, l, w, h, yaw)`` of the label rows (camera frame) via ``calib``.
     DontCare rows give their dummy boxes; filter them first if they are not wanted."""
@@ -291,7 +221,7 @@ def labels_to_lidar_boxes(df: pd.DataFrame, calib: Calib) -> NDArray[np.float64]
         df[["x", "y", "z"]].to_numpy(np.float64),
         df[["h", "w", "l"]].to_numpy(np.float64),
         df["ry"].to_numpy(np.float64),
-        calib.cam_SE3_lidar,
+        calib.cam_from_lidar,
     )
 
 
@@ -315,8 +245,8 @@ def lidar_boxes_to_labels(
     """
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     m = len(b)
-    loc, hwl, ry = lidar_to_camera_boxes(b, calib.cam_SE3_lidar)
-    xyxy, trunc, _ = project_boxes(b, calib.cam_SE3_lidar, calib.P2, image_size)
+    loc, hwl, ry = lidar_to_camera_boxes(b, calib.cam_from_lidar)
+    xyxy, trunc, _ = project_boxes(b, calib.cam_from_lidar, calib.P2, image_size)
 
     def column(v: object, default: object, dtype: type) -> NDArray:
         if v is None:

@@ -86,10 +86,10 @@ def inverse_mercator(txy: NDArray[np.floating], scale: float) -> NDArray[np.floa
     return np.stack([lat, lon], axis=-1)
 
 
-def oxts_to_world_SE3_imu(
+def oxts_to_world_from_imu(
     oxts: NDArray[np.floating], origin: tuple[float, float, float] | None = None
 ) -> NDArray[np.float64]:
-    """``world_SE3_imu`` (F, 4, 4) of oxts rows (F, 30); ``origin`` = (lat0, lon0, alt0), default the first
+    """``world_from_imu`` (F, 4, 4) of oxts rows (F, 30); ``origin`` = (lat0, lon0, alt0), default the first
     row's. The Mercator scale is ``cos(lat0)``."""
     a = np.asarray(oxts, dtype=np.float64).reshape(-1, len(OXTS_FIELDS))
     if len(a) == 0:
@@ -104,17 +104,17 @@ def oxts_to_world_SE3_imu(
     return poses
 
 
-def _rates(world_SE3_imu: NDArray[np.float64], dt: float) -> dict[str, NDArray[np.float64]]:
+def _rates(world_from_imu: NDArray[np.float64], dt: float) -> dict[str, NDArray[np.float64]]:
     """Velocities, specific forces and angular rates by finite differences (the oxts kinematic fields)."""
-    f = len(world_SE3_imu)
-    rot = world_SE3_imu[:, :3, :3]
-    pos = world_SE3_imu[:, :3, 3]
+    f = len(world_from_imu)
+    rot = world_from_imu[:, :3, :3]
+    pos = world_from_imu[:, :3, 3]
     if f < 2:
         zero = np.zeros((f, 3))
         return {"v": zero, "a": zero + [0.0, 0.0, GRAVITY], "w": zero}
     v = np.gradient(pos, dt, axis=0)
     acc = np.gradient(v, dt, axis=0) + np.array([0.0, 0.0, GRAVITY])  # specific force, world frame
-    rel = np.einsum("fji,fjk->fik", rot[:-1], rot[1:])  # imu_i_SE3_imu_{i+1} rotations
+    rel = np.einsum("fji,fjk->fik", rot[:-1], rot[1:])  # imu_i_from_imu_{i+1} rotations
     w = Rotation.from_matrix(rel).as_rotvec() / dt  # body rates between frames
     w = np.vstack([w, w[-1:]])
     return {"v": v, "a": acc, "w": w}
@@ -125,14 +125,14 @@ def _to_frame(world_R_frame: NDArray[np.float64], vec: NDArray[np.float64]) -> N
     return np.einsum("fji,fj->fi", world_R_frame, vec)
 
 
-def world_SE3_imu_to_oxts(
-    world_SE3_imu: NDArray[np.floating],
+def world_from_imu_to_oxts(
+    world_from_imu: NDArray[np.floating],
     lat0: float,
     lon0: float,
     alt0: float,
     dt: float = 0.1,
 ) -> NDArray[np.float64]:
-    """Oxts rows (F, 30) whose :func:`oxts_to_world_SE3_imu` with ``origin=(lat0, lon0, alt0)`` gives back
+    """Oxts rows (F, 30) whose :func:`oxts_to_world_from_imu` with ``origin=(lat0, lon0, alt0)`` gives back
     the poses (F, 4, 4) exactly (to float rounding).
 
     Pitch must lie in (-pi/2, pi/2). The kinematic fields are finite differences over ``dt`` seconds:
@@ -141,7 +141,7 @@ def world_SE3_imu_to_oxts(
     The status fields are those of a good RTK fix: posacc 0.02, velacc 0.02, navstat 4, numsats 10,
     posmode velmode 5, orimode 6.
     """
-    p = np.asarray(world_SE3_imu, dtype=np.float64).reshape(-1, 4, 4)
+    p = np.asarray(world_from_imu, dtype=np.float64).reshape(-1, 4, 4)
     rot = p[:, :3, :3]
     scale = float(np.cos(np.deg2rad(lat0)))
     txy = p[:, :2, 3] + mercator(np.array([lat0]), np.array([lon0]), scale)
@@ -170,14 +170,14 @@ def world_SE3_imu_to_oxts(
 def lidar_poses(
     oxts: NDArray[np.floating], calib: Calib, origin: tuple[float, float, float] | None = None
 ) -> NDArray[np.float64]:
-    """``world_SE3_lidar`` (F, 4, 4) = ``world_SE3_imu @ inv(Tr_imu_to_velo)`` (Tr_imu_to_velo is
-    ``lidar_SE3_imu``)."""
-    lidar_SE3_imu = np.eye(4)
-    lidar_SE3_imu[:3, :] = calib.Tr_imu_to_velo
-    return oxts_to_world_SE3_imu(oxts, origin) @ np.linalg.inv(lidar_SE3_imu)
+    """``world_from_lidar`` (F, 4, 4) = ``world_from_imu @ inv(Tr_imu_to_velo)`` (Tr_imu_to_velo is
+    ``lidar_from_imu``)."""
+    lidar_from_imu = np.eye(4)
+    lidar_from_imu[:3, :] = calib.Tr_imu_to_velo
+    return oxts_to_world_from_imu(oxts, origin) @ np.linalg.inv(lidar_from_imu)
 
 
-def ego_motion(world_SE3_lidar: NDArray[np.floating], tm1: int, t: int) -> SE3:
-    """``lidar_t_SE3_lidar_tm1`` = ``inv(world_SE3_lidar[t]) @ world_SE3_lidar[tm1]`` for any two frames."""
-    poses = np.asarray(world_SE3_lidar, dtype=np.float64)
+def ego_motion(world_from_lidar: NDArray[np.floating], tm1: int, t: int) -> SE3:
+    """``lidar_t_SE3_lidar_tm1`` = ``inv(world_from_lidar[t]) @ world_from_lidar[tm1]`` for any two frames."""
+    poses = np.asarray(world_from_lidar, dtype=np.float64)
     return SE3.from_matrix(poses[t]).inverse() @ SE3.from_matrix(poses[tm1])

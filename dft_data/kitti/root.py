@@ -125,6 +125,12 @@ class TrackingRoot:
         """Frames that have a ``.bin`` scan, sorted."""
         return [int(s) for s in numbered_names(self.velodyne_dir(seq), 6, ".bin")]
 
+    def scan_pairs(self, seq: str, stride: int = 1) -> list[int]:
+        """Frames t-1, ascending, whose pair (t-1, t-1 + ``stride``) has both scans."""
+        frames = self.scan_frames(seq)
+        have = set(frames)
+        return [f for f in frames if f + stride in have]
+
     def num_frames(self, seq: str) -> int:
         """Frames of the sequence: the most of the oxts line count, the last labelled frame + 1 and the last
         scan + 1 (0 when the sequence has none of them)."""
@@ -154,7 +160,7 @@ class TrackingRoot:
         return read_velodyne(path)
 
     def lidar_poses(self, seq: str) -> NDArray[np.float64] | None:
-        """``world_SE3_lidar`` (F, 4, 4) from oxts and calib, or None without oxts."""
+        """``world_from_lidar`` (F, 4, 4) from oxts and calib, or None without oxts."""
         if not self.has_oxts(seq):
             return None
         return lidar_poses(self.oxts(seq), self.calib(seq))

@@ -133,6 +133,19 @@ def root_samples(root: TrackingRoot, sequences: Iterable[str]) -> RootSamples:
     return RootSamples(seqs, objects, motion_pairs(objects), objects_per_frame(objects, frames))
 
 
+def pool_samples(samples: Mapping[str, RootSamples]) -> RootSamples:
+    """The samples of one or more roots as one (name -> samples), sequences renamed ``NAME/SSSS``."""
+    if not samples:
+        raise ValueError("pool_samples needs at least one root")
+    objects = [s.objects.assign(seq=[f"{k}/{q}" for q in s.objects["seq"]]) for k, s in samples.items()]
+    return RootSamples(
+        tuple(f"{k}/{q}" for k, s in samples.items() for q in s.sequences),
+        pd.concat(objects, ignore_index=True),
+        pd.concat([s.pairs for s in samples.values()], ignore_index=True),
+        np.concatenate([s.per_frame for s in samples.values()]),
+    )
+
+
 def _quantiles(x: NDArray[np.floating]) -> list[float | None]:
     return [float(q) for q in np.quantile(x, QUANTILES)] if len(x) else [None] * len(QUANTILES)
 

@@ -1,6 +1,6 @@
 """Actors of a synthetic sequence: the ego vehicle, moving cars, parked cars, pedestrians and cyclists.
 
-Every actor is rigid and rotates about z only: its pose is ``world_SE3_box`` (F, 4, 4) with the box's
+Every actor is rigid and rotates about z only: its pose is ``world_from_box`` (F, 4, 4) with the box's
 gravity centre on the ground height plus half its height, so the box-transformation label between two
 frames is exact. Actors never overlap each other, the ego or the static props (checked in BEV).
 """
@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from dft_data.geometry import bev_iou, rot_z
 from dft_data.synth.config import SynthConfig
+from dft_data.synth.counts import Counts
 from dft_data.synth.paths import Driving, drive, grid_route, route_path, with_stops
 from dft_data.synth.scene import (
     BUILDING_SETBACK,
@@ -31,20 +32,20 @@ _MARGIN = 0.25  # clearance (m) kept between actors' boxes
 
 @dataclass(frozen=True)
 class Agent:
-    """One labelled actor. ``world_SE3_box`` (F, 4, 4); ``present`` (F,) bool (False: not in the world);
+    """One labelled actor. ``world_from_box`` (F, 4, 4); ``present`` (F,) bool (False: not in the world);
     ``mesh`` in the box frame; ``reflectance`` its surface's base reflectance."""
 
     track_id: int
     kind: str
     dims: tuple[float, float, float]  # l, w, h
-    world_SE3_box: NDArray[np.float64]
+    world_from_box: NDArray[np.float64]
     present: NDArray[np.bool_]
     mesh: Mesh
     reflectance: float
 
     def world_boxes(self) -> NDArray[np.float64]:
         """Boxes (F, 7) in the world frame (yaw from the rotation)."""
-        p = self.world_SE3_box
+        p = self.world_from_box
         yaw = np.arctan2(p[:, 1, 0], p[:, 0, 0])
         f = len(p)
         return np.column_stack([p[:, :3, 3], np.tile(self.dims, (f, 1)), yaw])
@@ -53,7 +54,7 @@ class Agent:
 def poses_from_path(
     xy: NDArray[np.float64], heading: NDArray[np.float64], z: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """``world_SE3_box`` (F, 4, 4) of positions (F, 2), headings (F,) and heights (F,)."""
+    """``world_from_box`` (F, 4, 4) of positions (F, 2), headings (F,) and heights (F,)."""
     m = np.tile(np.eye(4), (len(xy), 1, 1))
     m[:, :3, :3] = rot_z(heading)
     m[:, :2, 3] = xy
@@ -115,7 +116,7 @@ class EgoDrive:
     nodes: list[tuple[int, int]]
 
     def lidar_poses(self, ground: Ground, mount_height: float) -> NDArray[np.float64]:
-        """``world_SE3_lidar`` (F, 4, 4): the lidar ``mount_height`` above the ground, rotating about z."""
+        """``world_from_lidar`` (F, 4, 4): the lidar ``mount_height`` above the ground, rotating about z."""
         return poses_from_path(self.xy, self.heading, ground.height(self.xy) + mount_height)
 
     def vehicle_boxes(self, ground: Ground) -> NDArray[np.float64]:
@@ -239,7 +240,7 @@ class _Candidate:
         return _boxes(self.xy, self.heading, np.zeros(len(self.xy)), self.dims)
 
     def poses(self, ground: Ground) -> NDArray[np.float64]:
-        """``world_SE3_box`` (F, 4, 4), the box's gravity centre half its height above the ground."""
+        """``world_from_box`` (F, 4, 4), the box's gravity centre half its height above the ground."""
         return poses_from_path(self.xy, self.heading, ground.height(self.xy) + self.dims[2] / 2)
 
 
@@ -333,8 +334,10 @@ _RANGE_QUANTILES = {
                 21.4, 21.5, 21.5, 21.6, 22.4, 24.3, 27.4, 31.1, 36.2, 61.7),
 }
 # fmt: on
-_TRIES = {"Car": 30, "Parked": 30, "Pedestrian": 64, "Cyclist": 64}  # candidates per actor
-_RETRIES = {"Pedestrian": 32, "Cyclist": 32}  # candidates per actor in the second pass
+# Candidates per actor: at least the first number, and a class's few actors share the second (a sequence
+# with one cyclist tries 192 for it: its one track must carry the class's range distribution).
+_TRIES = {"Car": (30, 180), "Parked": (30, 60), "Pedestrian": (64, 384), "Cyclist": (64, 192)}
+_RETRIES = {"Pedestrian": (32, 192), "Cyclist": (32, 96)}  # the same for the second pass
 _HALF_FOV = np.deg2rad(40.0)  # the camera's horizontal half field of view
 _BLOCK_INSIDE = BUILDING_SETBACK + 1.5  # a sight line this far (m) from every road meets a building
 _SIGHT_STEPS = np.linspace(0.05, 0.95, 12)
@@ -416,21 +419,31 @@ def _choose(
     return best
 
 
+def _tries(rule: tuple[int, int], n: int) -> int:
+    """Candidates per actor of a class with ``n`` actors: ``rule`` = (at least, shared by the class)."""
+    return max(rule[0], rule[1] // max(n, 1))
+
+
 def sample_agents(
-    rng: np.random.Generator, config: SynthConfig, ground: Ground, ego: EgoDrive, static_footprints: NDArray
+    rng: np.random.Generator,
+    config: SynthConfig,
+    ground: Ground,
+    ego: EgoDrive,
+    static_footprints: NDArray,
+    counts: Counts,
 ) -> list[Agent]:
-    """All actors of a sequence, ids by distance to the ego at frame 0 (nearest first). The first
+    """All ``counts`` actors of a sequence, ids by distance to the ego at frame 0 (nearest first). The first
     ``n_turning_cars`` moving cars turn at the ego's next junction (yaw rates of 30-60 deg/s). Every other
-    car, pedestrian and cyclist is, of up to :data:`_TRIES` non-overlapping candidates, the one that brings
-    its class's in-view ranges nearest KITTI's (:data:`_RANGE_QUANTILES`); a second pass offers each
+    car, pedestrian and cyclist is, of :data:`_TRIES` non-overlapping candidates, the one that brings its
+    class's in-view ranges nearest KITTI's (:data:`_RANGE_QUANTILES`); a second pass offers each
     pedestrian and cyclist :data:`_RETRIES` more candidates with all the others known."""
     occupancy = Occupancy(static_footprints)
     occupancy.add(ego.vehicle_boxes(ground))
     wanted = (
-        [("Car", i < config.n_turning_cars) for i in range(config.n_moving_cars)]
-        + [("Parked", False)] * config.n_parked_cars
-        + [("Pedestrian", False)] * config.n_pedestrians
-        + [("Cyclist", False)] * config.n_cyclists
+        [("Car", i < config.n_turning_cars) for i in range(counts.moving_cars)]
+        + [("Parked", False)] * counts.parked_cars
+        + [("Pedestrian", False)] * counts.pedestrians
+        + [("Cyclist", False)] * counts.cyclists
     )
     slots: list[_Slot] = []
 
@@ -441,8 +454,10 @@ def sample_agents(
                 out[s.candidate.kind].append(s.ranges)
         return out
 
+    n_kind = {k: sum(w == k for w, _ in wanted) for k in _TRIES}
     for kind, forced in wanted:
-        best = _choose(rng, config, ego, occupancy, kind, forced, taken(), 30 if forced else _TRIES[kind])
+        tries = 30 if forced else _tries(_TRIES[kind], n_kind[kind])
+        best = _choose(rng, config, ego, occupancy, kind, forced, taken(), tries)
         if best is not None:
             slots.append(_Slot(kind, forced, best[1], best[2], best[0], occupancy.add(best[1].boxes)))
     for slot in slots:
@@ -450,7 +465,8 @@ def sample_agents(
             continue
         others = taken(but=slot)
         slot.score = _placement_score(others[slot.candidate.kind], slot.ranges, slot.kind, config.n_frames)
-        best = _choose(rng, config, ego, occupancy, slot.kind, False, others, _RETRIES[slot.kind], slot)
+        tries = _tries(_RETRIES[slot.kind], n_kind[slot.kind])
+        best = _choose(rng, config, ego, occupancy, slot.kind, False, others, tries, slot)
         if best is not None and best[1] is not slot.candidate:
             slot.score, slot.candidate, slot.ranges = best
             occupancy.dynamic[slot.occupancy_index] = best[1].boxes

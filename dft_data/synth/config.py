@@ -10,18 +10,21 @@ import numpy as np
 from dft_data import synth_defaults as D
 from dft_data.kitti.calib import Calib
 
+_DRAWN_COUNTS = ("n_moving_cars", "n_parked_cars", "n_pedestrians", "n_cyclists")
+
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """What ``dft synth`` simulates. Counts are per sequence; sequences are named from ``first_seq``."""
+    """What ``dft synth`` simulates. Counts are per sequence (None: drawn per sequence, KITTI-like, see
+    :mod:`dft_data.synth.counts`); sequences are named from ``first_seq``."""
 
     n_seqs: int = D.N_SEQS
     n_frames: int = D.N_FRAMES
     first_seq: int = 0
-    n_moving_cars: int = D.N_MOVING_CARS
-    n_parked_cars: int = D.N_PARKED_CARS
-    n_pedestrians: int = D.N_PEDESTRIANS
-    n_cyclists: int = D.N_CYCLISTS
+    n_moving_cars: int | None = D.N_MOVING_CARS
+    n_parked_cars: int | None = D.N_PARKED_CARS
+    n_pedestrians: int | None = D.N_PEDESTRIANS
+    n_cyclists: int | None = D.N_CYCLISTS
     n_turning_cars: int = D.N_TURNING_CARS
     azimuth_step_deg: float = D.AZIMUTH_STEP_DEG
     max_range_m: float = 120.0
@@ -37,6 +40,8 @@ class SynthConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in _DRAWN_COUNTS:
+                continue
             if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
                 raise ValueError(f"SynthConfig.{f.name} must be a non-negative number, got {v!r}")
         if self.n_frames < 1 or self.n_seqs < 1:

@@ -22,11 +22,11 @@ from dft_data.synth.world import SequenceWorld
 
 def lidar_boxes_at(world: SequenceWorld, t: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Boxes (K, 7) of all actors in frame t's lidar coordinates and whether each is present."""
-    lidar_SE3_world = np.linalg.inv(world.world_SE3_lidar[t])
+    lidar_from_world = np.linalg.inv(world.world_from_lidar[t])
     boxes = np.zeros((len(world.agents), 7))
     present = np.zeros(len(world.agents), dtype=bool)
     for i, a in enumerate(world.agents):
-        m = lidar_SE3_world @ a.world_SE3_box[t]
+        m = lidar_from_world @ a.world_from_box[t]
         boxes[i, :3] = m[:3, 3]
         boxes[i, 3:6] = a.dims
         boxes[i, 6] = np.arctan2(m[1, 0], m[0, 0])
@@ -55,9 +55,9 @@ def frame_labels(
     """Label rows (:data:`LABEL_COLUMNS`) of frame t, objects by track id, then DontCare regions."""
     calib = world.calib
     boxes, present = lidar_boxes_at(world, t)
-    xyxy, trunc, visible = project_boxes(boxes, calib.cam_SE3_lidar, calib.P2)
+    xyxy, trunc, visible = project_boxes(boxes, calib.cam_from_lidar, calib.P2)
     cam_z = (
-        (boxes[:, :3] @ calib.cam_SE3_lidar[:3, :3].T + calib.cam_SE3_lidar[:3, 3])[:, 2]
+        (boxes[:, :3] @ calib.cam_from_lidar[:3, :3].T + calib.cam_from_lidar[:3, 3])[:, 2]
         if len(boxes)
         else np.zeros(0)
     )

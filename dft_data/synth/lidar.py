@@ -72,7 +72,7 @@ class Scanner:
     def render(self, t: int, rng: np.random.Generator) -> Scan:
         """Frame t of the world, with noise and dropout drawn from ``rng``."""
         cfg, world = self.config, self.world
-        pose = world.world_SE3_lidar[t]
+        pose = world.world_from_lidar[t]
         d = self.directions  # rotated without BLAS: a (N, 3) @ (3, 3) product is slower through it
         rot = pose[:3, :3]
         dirs_w = d[:, 0:1] * rot[:, 0] + d[:, 1:2] * rot[:, 1] + d[:, 2:3] * rot[:, 2]
@@ -82,7 +82,7 @@ class Scanner:
         rays_t = o3d.core.Tensor(rays)
         index = np.array([i for i, a in enumerate(world.agents) if a.present[t]], dtype=np.int64)
         present = [world.agents[i] for i in index]
-        agent_scene = _scene([transform_mesh(a.mesh, a.world_SE3_box[t]) for a in present])
+        agent_scene = _scene([transform_mesh(a.mesh, a.world_from_box[t]) for a in present])
         hit_s = self.static_scene.cast_rays(rays_t)
         hit_a = agent_scene.cast_rays(rays_t)
         t_s, t_a = hit_s["t_hit"].numpy().astype(np.float64), hit_a["t_hit"].numpy().astype(np.float64)

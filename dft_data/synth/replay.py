@@ -29,7 +29,6 @@ from dft_data.synth.config import SynthConfig
 from dft_data.synth.scene import Prop, ground_mesh, static_meshes
 from dft_data.synth.shapes import cuboid, icosphere, object_mesh, prism, transform_mesh
 from dft_data.synth.world import REGION_MARGIN_M, SequenceWorld
-from dft_data.synth.writer import SequenceJob, run_jobs
 
 _REFLECTANCE = {
     "Car": 0.3,
@@ -117,23 +116,23 @@ def build_replay_world(
         poses = lidar_poses(read_oxts(oxts_path), calib)
         if len(poses) < n_frames:
             raise DftInputError(oxts_path, f"has {len(poses)} frames, the labels need {n_frames}")
-        world_SE3_lidar = poses[:n_frames]
+        world_from_lidar = poses[:n_frames]
     else:
-        world_SE3_lidar = np.tile(np.eye(4), (n_frames, 1, 1))
+        world_from_lidar = np.tile(np.eye(4), (n_frames, 1, 1))
     rng = np.random.default_rng([seed, seq])
 
     objects = labels[labels["track_id"] >= 0]
     boxes = labels_to_lidar_boxes(objects, calib) if len(objects) else np.zeros((0, 7))
     frames = objects["frame"].to_numpy()
     ids = objects["track_id"].to_numpy()
-    world_SE3_box = world_SE3_lidar[frames] @ box_poses(boxes) if len(boxes) else np.zeros((0, 4, 4))
+    world_from_box = world_from_lidar[frames] @ box_poses(boxes) if len(boxes) else np.zeros((0, 4, 4))
     agents = []
     for tid in np.unique(ids):
         sel = np.nonzero(ids == tid)[0]
         kind = str(objects["type"].iloc[sel[0]])
         dims = boxes[sel, 3:6].min(axis=0)
-        poses = np.tile(world_SE3_box[sel[0]], (n_frames, 1, 1))
-        poses[frames[sel]] = world_SE3_box[sel]
+        poses = np.tile(world_from_box[sel[0]], (n_frames, 1, 1))
+        poses[frames[sel]] = world_from_box[sel]
         present = np.zeros(n_frames, dtype=bool)
         present[frames[sel]] = True
         mesh = object_mesh(kind, *dims, inset=min(config.noise_clip_m, 0.2 * float(dims.min())))
@@ -149,20 +148,20 @@ def build_replay_world(
             )
         )
 
-    ego_ground = world_SE3_lidar[:, :3, 3] - world_SE3_lidar[:, :3, 2] * config.mount_height_m
+    ego_ground = world_from_lidar[:, :3, 3] - world_from_lidar[:, :3, 2] * config.mount_height_m
     bottoms = (
-        world_SE3_box[:, :3, 3] - world_SE3_box[:, :3, 2] * (boxes[:, 5:6] / 2)
+        world_from_box[:, :3, 3] - world_from_box[:, :3, 2] * (boxes[:, 5:6] / 2)
         if len(boxes)
         else np.zeros((0, 3))
     )
     samples = np.vstack([ego_ground, bottoms])
     ground = SampledGround(samples[:, :2], samples[:, 2])
-    lo = world_SE3_lidar[:, :2, 3].min(axis=0) - REGION_MARGIN_M
-    hi = world_SE3_lidar[:, :2, 3].max(axis=0) + REGION_MARGIN_M
-    occupied = np.vstack([world_SE3_lidar[:, :2, 3], world_SE3_box[:, :2, 3]])
+    lo = world_from_lidar[:, :2, 3].min(axis=0) - REGION_MARGIN_M
+    hi = world_from_lidar[:, :2, 3].max(axis=0) + REGION_MARGIN_M
+    occupied = np.vstack([world_from_lidar[:, :2, 3], world_from_box[:, :2, 3]])
     static = static_meshes(_props(rng, ground, lo, hi, occupied))
     static["ground"] = ground_mesh(ground, lo, hi)
-    return SequenceWorld(f"{seq:04d}", calib, world_SE3_lidar, static, agents, None, fixed_labels=labels)
+    return SequenceWorld(f"{seq:04d}", calib, world_from_lidar, static, agents, None, fixed_labels=labels)
 
 
 def replay_sources(
@@ -191,41 +190,3 @@ def replay_sources(
         out.append((f"{int(p.stem):04d}", p, calib, oxts if oxts.exists() else None))
     return out
 
-
-def replay_labels(
-    out: Path,
-    label_dir: Path,
-    config: SynthConfig,
-    seed: int,
-    max_seqs: int | None = None,
-    max_frames: int | None = None,
-    workers: int = 1,
-    show_progress: bool = False,
-    sequences: Sequence[str] | None = None,
-) -> Path:
-    """Render a KITTI tracking root at ``out`` for the real label files in ``label_dir`` (only
-    ``sequences`` when given); returns ``out``."""
-    out = Path(out)
-    jobs = []
-    for name, label, calib, oxts in replay_sources(label_dir, max_seqs, sequences):
-        # read every input here, so that bad files are reported before any worker starts
-        labels = read_tracking_labels(label)
-        n = int(labels["frame"].max()) + 1 if len(labels) else 1
-        n = min(n, max_frames) if max_frames is not None else n
-        read_calib(calib)
-        if oxts is not None and len(read_oxts(oxts)) < n:
-            raise DftInputError(oxts, f"has fewer oxts rows than the {n} frames of {label}")
-        replay = {
-            "label_path": str(label),
-            "calib_path": str(calib),
-            "oxts_path": None if oxts is None else str(oxts),
-            "max_frames": max_frames,
-        }
-        jobs.append(SequenceJob(str(out), int(name), config, int(seed), n, replay))
-    manifest = {
-        "method": "replay",
-        "seed": int(seed),
-        "options": {**config.to_dict(), "max_frames": max_frames},
-        "inputs": {"labels": str(label_dir), "sequences": [j.replay["label_path"] for j in jobs]},
-    }
-    return run_jobs(out, jobs, workers, show_progress, manifest)

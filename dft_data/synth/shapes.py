@@ -241,8 +241,8 @@ def object_mesh(kind: str, l: float, w: float, h: float, inset: float) -> Mesh: 
     )
 
 
-def transform_mesh(mesh: Mesh, world_SE3_local: NDArray[np.floating]) -> Mesh:
+def transform_mesh(mesh: Mesh, world_from_local: NDArray[np.floating]) -> Mesh:
     """The mesh with its vertices mapped by a (4, 4) transform."""
     v, t = mesh
-    m = np.asarray(world_SE3_local, dtype=np.float64)
+    m = np.asarray(world_from_local, dtype=np.float64)
     return v @ m[:3, :3].T + m[:3, 3], t

@@ -1,4 +1,5 @@
-"""A perturbed copy of ground truth, written as a tracker result: the harness's test and benchmark input.
+"""A perturbed copy of ground truth, written as a tracker result: the evaluation harness's test and benchmark
+input (test code, not part of the package: ``benchmarks/bench_eval.py`` imports it from here too).
 
 From label_02 rows: DontCare rows are left out, a share of the rows is dropped, image and 3D boxes are
 jittered, some tracks switch to a fresh id from a random frame on, some pairs of tracks swap ids from a
