@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors, progress_bar
+from dft_cli.common import console, input_errors
 from dft_cli.options import SeqmapOption, SeqsOption, split_option
+from dft_cli.progress import phase_progress
 from rich.table import Table
 
 if TYPE_CHECKING:
@@ -61,8 +62,7 @@ def _run(
     from dft_bench.bench import run_bench
 
     with input_errors():
-        bar = progress_bar()
-        with bar:
+        with phase_progress() as bar:
             result = run_bench(
                 out, root, config, seed, split, seqs, dets, seqmap=seqmap, progress=bar,
                 log=lambda line: console.print(f"[dim]{line}[/]", highlight=False),

@@ -26,7 +26,8 @@ def job_progress(description: str, enabled: bool = True) -> Iterator[Callable[[i
 @contextlib.contextmanager
 def phase_progress(enabled: bool = True) -> Iterator[Callable[[str, int, int], None]]:
     """A ``progress(phase, done, total)`` callback (:class:`dft_bench.eval.runner.PhaseProgress`) drawing
-    one bar per phase on :func:`dft_cli.common.progress_bar` while the block runs."""
+    one bar per phase on :func:`dft_cli.common.progress_bar` while the block runs; a phase's bar goes
+    when the phase is complete."""
     with progress_bar(enabled) as bar:
         tasks: dict[str, TaskID] = {}
 
@@ -34,6 +35,8 @@ def phase_progress(enabled: bool = True) -> Iterator[Callable[[str, int, int], N
             if phase not in tasks:
                 tasks[phase] = bar.add_task(phase, total=total)
             bar.update(tasks[phase], completed=done, total=total)
+            if done >= total:
+                bar.remove_task(tasks.pop(phase))
 
         yield update
 

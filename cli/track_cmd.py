@@ -6,8 +6,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors, progress_bar
+from dft_cli.common import console, input_errors
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, sequences_given, split_option
+from dft_cli.progress import job_progress
 
 from dft_bench.constants import FLOW_SOURCES, TRACKERS
 from dft_data.errors import DftInputError
@@ -77,10 +78,8 @@ def track(
                     raise DftInputError(
                         tr.velodyne_dir(s), f"no scans: {spec.key} needs the point clouds of sequence {s}"
                     )
-        total = sum(tr.num_frames(s) for s in sequences)
-        with progress_bar(progress) as bar:
-            task = bar.add_task(spec.key, total=total)
-            summary = run_tracker(tr, dets, out, spec, sequences, progress=(bar, task))
+        with job_progress(spec.key, progress) as bar:
+            summary = run_tracker(tr, dets, out, spec, sequences, progress=bar)
     console.print(
         f"{spec.key}: {len(sequences)} sequences, {summary.frames} frames, "
         f"{summary.fps:.0f} frames/s (tracking only) -> {summary.out_dir / 'data'}",

@@ -28,7 +28,6 @@ import importlib.util
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +46,7 @@ from dft_bench.eval.bootstrap import (
     resample_weights,
     unit_counts,
 )
-from dft_bench.eval.runner import evaluate_units
+from dft_bench.eval.runner import PhaseProgress, evaluate_units
 from dft_bench.records import FlowSource
 from dft_bench.trackers.flow_sources import ModelFlow
 from dft_bench.trackers.runner import RunSummary, parse_tracker_key, run_tracker
@@ -156,6 +155,19 @@ def _check_out(out: Path, inputs: list[Path]) -> None:
             raise DftInputError(p, f"an input inside what the bench writes in {out}; choose another --out")
 
 
+def _phase(progress: PhaseProgress | None, phase: str, total: int) -> Callable[[], None]:
+    """A no-argument ``advance`` counting the frames of one phase into ``progress``."""
+    done = 0
+
+    def advance() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(phase, done, total)
+
+    return advance
+
+
 def model_detections(
     root: TrackingRoot,
     out: Path,
@@ -213,7 +225,7 @@ def _track_all(
     cfg: BenchConfig,
     model: Any | None,
     log: Callable[[str], None],
-    progress: Any | None,
+    progress: PhaseProgress | None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """Run every tracker on every set; returns ``timings.json``'s content."""
     timings: dict[str, dict[str, dict[str, float]]] = {}
@@ -228,19 +240,14 @@ def _track_all(
             if key == MODEL_KEY:
                 dets_dir = out / "dets" / f"{name}_model"
                 log(f"model detections ({name})")
-                if progress is not None:
-                    det_task = progress.add_task(f"{name}: model detections", total=total)
-                    model_detections(tr, dets_dir, seqs, model, partial(progress.advance, det_task))
-                    progress.remove_task(det_task)
-                else:
-                    model_detections(tr, dets_dir, seqs, model)
+                advance = _phase(progress, f"{name}: model detections", total)
+                model_detections(tr, dets_dir, seqs, model, advance)
                 source = ModelFlow(model)
-            task = progress.add_task(f"{name}: {key}", total=total) if progress is not None else None
+            phase = f"{name}: {key}"
             summary: RunSummary = run_tracker(
-                tr, dets_dir, trk_dir, spec, seqs, source, (progress, task) if task is not None else None
+                tr, dets_dir, trk_dir, spec, seqs, source,
+                None if progress is None else (lambda done, n, phase=phase: progress(phase, done, n)),
             )
-            if task is not None:
-                progress.remove_task(task)
             timings[name][key] = {
                 "frames": summary.frames,
                 "seconds": round(summary.seconds, 6),
@@ -273,13 +280,13 @@ def run_bench(
     seqs: str | None = None,
     dets: str | Path | None = None,
     log: Callable[[str], None] = lambda _: None,
-    progress: Any | None = None,
+    progress: PhaseProgress | None = None,
     seqmap: str | Path | None = None,
 ) -> BenchResult:
     """Run the whole table and write OUT (see the module docstring). With ROOT, val is ``seqs``, else the
     ``seqmap``, else the ``split`` (any of :func:`resolve_sequences`'s names), else every labelled
-    sequence. ``log`` gets one line per stage; ``progress`` is an optional rich Progress for the tracking
-    runs."""
+    sequence. ``log`` gets one line per stage; ``progress(phase, done, total)`` hears of every frame of the
+    tracking runs and the model's detections, one phase per set and tracker."""
     cfg = config or BenchConfig()
     out = Path(out)
     _check_out(out, [Path(p) for p in (root, dets) if p is not None])

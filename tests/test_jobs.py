@@ -232,12 +232,20 @@ def test_first_error_cancels_the_rest_serial(tmp_path: Path) -> None:
 
 
 def test_first_error_cancels_the_rest_on_a_pool(tmp_path: Path, pool_always: None) -> None:
+    # units 0-3 go to the two spawned workers' queue, unit 4 is the first this process runs itself
+    with pytest.raises(DftInputError, match="bad unit 4"):
+        run_job(_job(tmp_path / "here", range(60), fail=4, sleep=0.05), workers=3)
+    assert set(_ran(tmp_path / "here")) <= {"u000", "u001", "u002", "u003"}  # nothing after the error ran
+    partial = json.loads((tmp_path / "here" / "manifest.json").read_text())
+    assert sorted(partial["units"]) == _ran(tmp_path / "here")  # what did finish is recorded
+    # an error in a spawned worker comes back intact through pickling and stops the job (this process
+    # would need 12 s of worker start-up to run all 60 units by itself)
     with pytest.raises(DftInputError, match="bad unit 1") as err:
-        run_job(_job(tmp_path, range(60), fail=1, sleep=0.05), workers=3)
-    assert err.value.path == tmp_path / "d" / "u001.in" and err.value.line == 3  # intact through pickling
-    assert len(_ran(tmp_path)) < 20  # the queued units were dropped, not run
-    partial = json.loads((tmp_path / "manifest.json").read_text())
-    assert sorted(partial["units"]) == _ran(tmp_path)  # what did finish is recorded
+        run_job(_job(tmp_path / "there", range(60), fail=1, sleep=0.2), workers=3)
+    assert err.value.path == tmp_path / "there" / "d" / "u001.in" and err.value.line == 3
+    assert len(_ran(tmp_path / "there")) < 59
+    partial = json.loads((tmp_path / "there" / "manifest.json").read_text())
+    assert sorted(partial["units"]) == _ran(tmp_path / "there")
 
 
 def test_same_bytes_on_one_two_workers_and_dask(tmp_path: Path, pool_always: None) -> None:

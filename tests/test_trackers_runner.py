@@ -177,3 +177,12 @@ def test_cli_track_on_a_testing_root(world: tuple[TrackingRoot, Path], tmp_path:
     r = runner.invoke(app, ["track", str(test_root), str(base / "dets"), str(tmp_path / "o3"),
                             "--subset", "x"])
     assert r.exit_code == 2 and "training or testing" in r.output
+
+
+def test_run_tracker_reports_every_frame_through_its_callback(world: tuple[TrackingRoot, Path],
+                                                              tmp_path: Path) -> None:
+    root, base = world
+    calls: list[tuple[int, int]] = []
+    run_tracker(root, base / "dets", tmp_path / "out", parse_tracker_key("ab3dmot"), ["0000"],
+                progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, FRAMES) for k in range(1, FRAMES + 1)]

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn, Protocol
+from typing import NoReturn, Protocol
 
 import numpy as np
 import pandas as pd
@@ -233,13 +233,15 @@ def run_tracker(
     spec: TrackerSpec,
     sequences: Sequence[str],
     flow_source: FlowSource | None = None,
-    progress: Any | None = None,
+    progress: Callable[[int, int], None] | None = None,
     warm_up: int = 3,
 ) -> RunSummary:
-    """Track every sequence and write ``OUT/<key>/data/SSSS.txt``; ``progress`` is an optional
-    (rich Progress, task id) pair advanced once per frame. A throw-away run over the first ``warm_up``
+    """Track every sequence and write ``OUT/<key>/data/SSSS.txt``; ``progress(done, total)`` hears of
+    every tracked frame (total: the frames of all sequences). A throw-away run over the first ``warm_up``
     frames of the first sequence loads the compiled kernels before anything is timed."""
     out_dir = Path(out) / spec.key / "data"
+    total = sum(root.num_frames(s) for s in sequences)
+    done = 0
     frames = 0
     seconds = 0.0
     source = None
@@ -263,8 +265,10 @@ def run_tracker(
         tracker = make_tracker(spec, source, cam)
 
         def advance() -> None:
+            nonlocal done
+            done += 1
             if progress is not None:
-                progress[0].advance(progress[1])
+                progress(done, total)
 
         run = track_sequence(root, seq, dets, tracker, needs_points, needs_gt, advance)
         write_tracking_labels(out_dir / f"{seq}.txt", run.rows)

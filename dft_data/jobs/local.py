@@ -91,6 +91,14 @@ def _worker_environment() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
+def _drain(pool: ProcessPoolExecutor, running: dict[Future[Record], int]) -> Iterator[tuple[int, Record]]:
+    """After an error: cancel the queued units, let the running ones finish and yield their records."""
+    pool.shutdown(wait=True, cancel_futures=True)
+    for f, i in list(running.items()):
+        if not f.cancelled() and f.exception() is None:
+            yield i, f.result()
+
+
 def pool_runner(workers: int) -> Runner:
     """A runner on ``workers`` processes: this one and ``workers - 1`` spawned ones, each fed
     :data:`QUEUED_PER_WORKER` units ahead from one queue.
@@ -128,15 +136,17 @@ def pool_runner(workers: int) -> Runner:
                     if f.exception() is None:
                         yield i, f.result()
                 if failed:
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    for f, i in list(running.items()):
-                        if not f.cancelled() and f.exception() is None:
-                            yield i, f.result()
+                    yield from _drain(pool, running)
                     raise failed[0].exception()  # type: ignore[misc]
                 top_up()
                 if queue:
                     i = queue.popleft()
-                    yield i, fn(payloads[i])
+                    try:
+                        record = fn(payloads[i])
+                    except BaseException:
+                        yield from _drain(pool, running)
+                        raise
+                    yield i, record
                 elif running:
                     wait(running, return_when=FIRST_COMPLETED)
         finally:  # Ctrl-C, an error or a consumer that stops: drop the units still queued
