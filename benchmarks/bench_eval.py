@@ -146,13 +146,13 @@ def bench_hota(data: Path, repeats: int, seed: int) -> None:
         (gt / "evaluate_tracking.seqmap.training").write_text(
             "".join(f"{s} empty 000000 {lengths[s]:06d}\n" for s in seqs)
         )
-        evaluate(data, trackers, sequences=seqs[:1], sim="3d")  # load the numba kernels once
+        evaluate(data, trackers, seqs[:1], config=EvalConfig(sim="3d"))  # load the numba kernels once
         frames = sum(lengths.values())
         print(f"{len(seqs)} sequences, {frames} frames; best of {repeats}")
         t_te = best_of(repeats, lambda: trackeval_2d(gt, trackers, Path(tmp) / "out"))
-        t_3d = best_of(repeats, lambda: evaluate(data, trackers, sim="3d"))
-        t_bev = best_of(repeats, lambda: evaluate(data, trackers, sim="bev"))
-        t_2d = best_of(repeats, lambda: evaluate(data, trackers, sim="2d"))
+        t_3d = best_of(repeats, lambda: evaluate(data, trackers, config=EvalConfig(sim="3d")))
+        t_bev = best_of(repeats, lambda: evaluate(data, trackers, config=EvalConfig(sim="bev")))
+        t_2d = best_of(repeats, lambda: evaluate(data, trackers))
     print(f"trackeval Kitti2DBox 2d : {t_te:7.2f} s")
     print(f"dft eval --sim 3d       : {t_3d:7.2f} s")
     print(f"dft eval --sim bev      : {t_bev:7.2f} s")

@@ -83,7 +83,7 @@ def identity_only(root: TrackingRoot, seq: str, result: Path) -> None:
 def child(data: Path, trackers: Path, seq: str) -> None:
     """The whole evaluation, in this (child) process; prints its wall time."""
     start = time.perf_counter()
-    res = evaluate(data, trackers, [seq], sim="2d", classes=CLASSES)
+    res = evaluate(data, trackers, [seq], config=EvalConfig(sim="2d", classes=CLASSES))
     wall = time.perf_counter() - start
     car = res.summary["fp"]["car"]
     print(f"evaluate(): {wall:.1f} s, car HOTA {car['HOTA']:.2f} IDF1 {car['IDF1']:.2f} IDs {car['IDs']}")

@@ -36,7 +36,7 @@ import pandas as pd
 
 from dft_bench.bench_report import results_markdown, write_plots
 from dft_bench.detections import DetectorModel, write_simulated_detections
-from dft_bench.eval import evaluate
+from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.eval.bootstrap import (
     CI_FIELDS,
     BootstrapConfig,
@@ -366,13 +366,13 @@ def _evaluate_all(
         for name, tr in roots.items():
             log(f"evaluating {name} ({sim})")
             trk_dir = out / "trackers" / name
-            res = evaluate(tr.path, trk_dir, seqs, sim=sim, classes=cfg.classes, trackers=keys)
+            ecfg = EvalConfig(sim=sim, classes=cfg.classes)
+            res = evaluate(tr.path, trk_dir, seqs, config=ecfg, trackers=keys)
             if by_seq:
                 per_unit = {k: {c: [d[s]["HOTA"] for s in seqs] for c, d in res.details[k].items()}
                             for k in keys}
             else:
-                unit_names, per_unit = evaluate_units(tr.path, trk_dir, seqs, bcfg.window_frames, sim,
-                                                      cfg.classes, keys)
+                unit_names, per_unit = evaluate_units(tr.path, trk_dir, seqs, bcfg.window_frames, ecfg, keys)
             units: dict[str, dict[str, UnitCounts]] = {
                 k: {c: unit_counts(v) for c, v in per_cls.items()} for k, per_cls in per_unit.items()
             }

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from dft_bench.detections.fit import FitConfig, bin_index, box_errors, link_false_positives
 from dft_bench.detections.matching import FP, NEIGHBOUR, TP, SequenceMatch, match_sequence
 from dft_bench.detections.sources import DETECTED_CLASSES
-from dft_bench.eval import evaluate
+from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.trackers.runner import parse_tracker_key, run_tracker
 from dft_data.atomic import atomic_path, write_json, write_text
 from dft_data.kitti import TrackingRoot
@@ -154,7 +154,8 @@ def tracking_scores(
 ) -> dict[str, dict[str, float]]:
     """ab3dmot (no score threshold) on the detections, TrackEval 2D: {class: {HOTA, DetA, AssA}}."""
     run_tracker(root, dets_dir, out, parse_tracker_key(TRACKER), sequences)
-    res = evaluate(root.path, out, list(sequences), sim="2d", classes=EVAL_CLASSES, trackers=[TRACKER])
+    res = evaluate(root.path, out, list(sequences), config=EvalConfig(sim="2d", classes=EVAL_CLASSES),
+                   trackers=[TRACKER])
     return {c: {k: round(float(res.summary[TRACKER][c][k]), 3) for k in METRICS} for c in EVAL_CLASSES}
 
 

@@ -80,7 +80,7 @@ def test_rows_equal_ab3dmot_output(runs: Path) -> None:
 def test_scores_equal_ab3dmot_and_the_updated_variant_scores_higher(runs: Path, shared_data: Path) -> None:
     """TrackEval 2D over the five sequences: ours = AB3DMOT's (car HOTA 70.10 per the data README);
     reporting only updated tracks scores higher on these detections (72.5 / 14.5, why the variant stays)."""
-    res = evaluate(shared_data / "kitti_tracking", runs, SEQS, sim="2d").summary
+    res = evaluate(shared_data / "kitti_tracking", runs, SEQS).summary
     for cls in ("car", "pedestrian"):
         for field in ("HOTA", "DetA", "AssA", "MOTA", "IDSW"):
             assert res["ab3dmot"][cls][field] == pytest.approx(res["reference"][cls][field], abs=1e-9)

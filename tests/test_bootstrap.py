@@ -58,7 +58,7 @@ def trackers(kitti_tracking: Path, tmp_path_factory: pytest.TempPathFactory) -> 
 
 @pytest.fixture(scope="module")
 def evaluated(kitti_tracking: Path, trackers: Path):
-    return evaluate(kitti_tracking, trackers, SEQS, sim="2d", classes=("car", "pedestrian"))
+    return evaluate(kitti_tracking, trackers, SEQS, config=EvalConfig(classes=("car", "pedestrian")))
 
 
 def _units(res, tracker: str, cls: str) -> list[dict]:
@@ -212,7 +212,7 @@ def test_window_data_keeps_identities_and_counts(kitti_tracking: Path, trackers:
 
 
 def test_evaluate_units(kitti_tracking: Path, trackers: Path, evaluated) -> None:
-    names, units = evaluate_units(kitti_tracking, trackers, SEQS, 25, sim="2d", classes=("car",))
+    names, units = evaluate_units(kitti_tracking, trackers, SEQS, 25, config=EvalConfig(classes=("car",)))
     lengths = sequence_lengths(TrackingRoot(kitti_tracking), SEQS)
     assert len(names) == sum(len(frame_windows(lengths[s], 25)) for s in SEQS)
     assert names[0] == "0012[0:26]" and set(units) == {"a", "b"} and len(units["a"]["car"]) == len(names)
@@ -222,6 +222,6 @@ def test_evaluate_units(kitti_tracking: Path, trackers: Path, evaluated) -> None
                + evaluated.details["a"]["car"][s]["HOTA"]["HOTA_FN"][0] for s in SEQS)
     assert gt == pytest.approx(want)
     # one window per sequence: the units are the sequences
-    _, whole = evaluate_units(kitti_tracking, trackers, SEQS, 10_000, sim="2d", classes=("car",))
+    _, whole = evaluate_units(kitti_tracking, trackers, SEQS, 10_000, config=EvalConfig(classes=("car",)))
     for s, u in zip(SEQS, whole["b"]["car"], strict=True):
         assert np.allclose(u["HOTA"], evaluated.details["b"]["car"][s]["HOTA"]["HOTA"])

@@ -19,6 +19,7 @@ from dft_bench.eval.samota import recall_thresholds
 from dft_data.errors import DftInputError
 from dft_data.kitti.calib import read_calib
 from dft_data.kitti.labels import lidar_boxes_to_labels
+from dft_data.kitti.root import TrackingRoot
 
 # A real sequence calibration (../shared/data beside the repository, as in conftest.py).
 CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_tracking" / "calib" / "0000.txt"
@@ -88,7 +89,7 @@ def test_one_id_switch(tmp_path: Path, sim: str) -> None:
     gt = [_obj(f, 0, "Car", 15.0 + f, 2.0) for f in range(4)]
     trk = [_obj(f, 1 if f < 2 else 2, "Car", 15.0 + f, 2.0) for f in range(4)]
     root, trackers = make_case(tmp_path, gt, trk, 4)
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     # TP 4, FN 0, FP 0; each tracker id overlaps the gt track on 2 of its 4 frames: A = 2 / (4 + 2 - 2).
     _check(s, {"DetA": 100, "AssA": 50, "AssRe": 50, "AssPr": 100, "HOTA": 100 * np.sqrt(0.5), "LocA": 100,
                "MOTA": 75, "MOTP": 100, "IDSW": 1, "IDF1": 50})
@@ -99,7 +100,7 @@ def test_one_false_positive(tmp_path: Path, sim: str) -> None:
     gt = [_obj(f, 0, "Car", 15.0, 2.0) for f in range(2)]
     trk = [*(_obj(f, 0, "Car", 15.0, 2.0) for f in range(2)), _obj(0, 7, "Car", 20.0, -6.0)]
     root, trackers = make_case(tmp_path, gt, trk, 2)
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     # TP 2, FP 1: DetA = 2 / 3, AssA = 1; MOTA = (2 - 1) / 2; IDF1 = 2 IDTP / (2 IDTP + IDFP) = 4 / 5.
     _check(s, {"DetA": 200 / 3, "DetRe": 100, "DetPr": 200 / 3, "AssA": 100, "HOTA": 100 * np.sqrt(2 / 3),
                "MOTA": 50, "IDSW": 0, "IDF1": 80})
@@ -113,7 +114,7 @@ def test_false_positive_in_dontcare_is_removed(tmp_path: Path, sim: str) -> None
     trk = [*(_obj(f, 0, "Car", 15.0, 2.0) for f in range(2)), fp]
     region = _dontcare(0, (x1 - 5, y1 - 5, x2 + 5, y2 + 5))
     root, trackers = make_case(tmp_path, gt, trk, 2, dontcare=[region])
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     _check(s, {"DetA": 100, "AssA": 100, "HOTA": 100, "MOTA": 100, "IDF1": 100})
 
 
@@ -122,12 +123,12 @@ def test_van_matched_as_car_is_removed(tmp_path: Path, sim: str) -> None:
     gt = _track(0, "Car", 15.0, 2.0) + _track(1, "Van", 20.0, -6.0)
     trk = _track(0, "Car", 15.0, 2.0) + _track(5, "Car", 20.0, -6.0)
     root, trackers = make_case(tmp_path, gt, trk, 2)
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     _check(s, {"DetA": 100, "AssA": 100, "HOTA": 100, "MOTA": 100, "IDF1": 100})
     # The same car box on a Car ground truth is a false positive once the tracker misses the real car.
     gt2 = _track(0, "Car", 15.0, 2.0) + _track(1, "Car", 20.0, -6.0)
     root, trackers = make_case(tmp_path / "b", gt2, trk[:2] + [trk[2]], 2)
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     _check(s, {"DetRe": 75, "DetPr": 100})
 
 
@@ -142,7 +143,7 @@ def test_ignored_rows(tmp_path: Path, sim: str) -> None:
            _obj(0, 9, "Car", 70.0, 20.0, h=0.4), _obj(0, 4, "Bus", 30.0, 0.0), _obj(0, 5, "Van", 40.0, 3.0),
            _obj(0, 3, "Cyclist", 10.0, 4.0, **bike), _obj(0, 6, "Cyclist", 20.0, -6.0, **bike)]
     root, trackers = make_case(tmp_path, gt, trk, 1)
-    res = evaluate(root, trackers, sim=sim, classes=("car", "cyclist"))
+    res = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car", "cyclist")))
     _check(res.summary["trk"]["car"], {"HOTA": 100, "MOTA": 100})
     assert res.per_sequence["trk"]["car"]["0000"]["GT_Dets"] == 1
     assert res.per_sequence["trk"]["car"]["0000"]["Dets"] == 1
@@ -157,11 +158,12 @@ def test_rows_without_image_box_are_projected(tmp_path: Path, sim: str) -> None:
     gt = _track(0, "Car", 15.0, 2.0)
     trk = [*_track(0, "Car", 15.0, 2.0, no2d=True), fp]
     root, trackers = make_case(tmp_path, gt, trk, 2)
-    _check(evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"], {"DetPr": 200 / 3})
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
+    _check(s, {"DetPr": 200 / 3})
     x1, y1, x2, y2 = _image_box(fp)
     region = _dontcare(0, (x1 - 5, y1 - 5, x2 + 5, y2 + 5))
     root, trackers = make_case(tmp_path / "dc", gt, trk, 2, dontcare=[region])
-    s = evaluate(root, trackers, sim=sim, classes=("car",)).summary["trk"]["car"]
+    s = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",))).summary["trk"]["car"]
     _check(s, {"DetPr": 100, "HOTA": 100})
 
 
@@ -192,7 +194,7 @@ def test_bev_and_3d_iou_match_shapely(tmp_path: Path, offset: tuple[float, ...])
     key = lambda o: np.array([o[k] for k in ("x", "y", "z", "l", "w", "h", "yaw")])  # noqa: E731
     expected = dict(zip(("bev", "3d"), _shapely_iou(key(g), key(t)), strict=True))
     for sim in ("bev", "3d"):
-        res = evaluate(root, trackers, sim=sim, classes=("car",))
+        res = evaluate(root, trackers, config=EvalConfig(sim=sim, classes=("car",)))
         hota = res.details["trk"]["car"]["COMBINED_SEQ"]["HOTA"]
         alphas = np.array(res.curves["trk"]["car"]["alpha"])
         iou = expected[sim]
@@ -273,8 +275,8 @@ def test_missing_tracker_sequence_counts_as_empty(tmp_path: Path) -> None:
     root, trackers = make_case(tmp_path, [_obj(0, 0, "Car", 15.0, 2.0)], [_obj(0, 0, "Car", 15.0, 2.0)], 1)
     (trackers / "trk" / "data" / "0000.txt").unlink()
     with pytest.raises(DftInputError, match="0000.txt"):
-        evaluate(root, trackers, classes=("car",))
-    res = evaluate(root, trackers, classes=("car",), allow_missing=True)
+        evaluate(root, trackers, config=EvalConfig(classes=("car",)))
+    res = evaluate(root, trackers, config=EvalConfig(classes=("car",)), allow_missing=True)
     assert len(res.warnings) == 1 and "0000.txt" in res.warnings[0]
     _check(res.summary["trk"]["car"], {"HOTA": 0, "MOTA": 0, "DetRe": 0})
     with pytest.raises(DftInputError):
@@ -285,12 +287,26 @@ def test_several_trackers_side_by_side(tmp_path: Path) -> None:
     gt = [_obj(f, 0, "Car", 15.0, 2.0) for f in range(2)]
     root, trackers = make_case(tmp_path, gt, gt, 2, name="perfect")
     make_case(tmp_path, gt, gt[:1], 2, name="half")
-    res = evaluate(root, trackers, classes=("car",))
+    res = evaluate(root, trackers, config=EvalConfig(classes=("car",)))
     assert res.trackers == ("half", "perfect")
     assert res.summary["perfect"]["car"]["MOTA"] == pytest.approx(100)
     assert res.summary["half"]["car"]["MOTA"] == pytest.approx(50)
-    only = evaluate(root, trackers, classes=("car",), trackers=["half"])
+    only = evaluate(root, trackers, config=EvalConfig(classes=("car",)), trackers=["half"])
     assert list(only.summary) == ["half"]
+
+
+def test_root_object_or_path_and_default_config(tmp_path: Path) -> None:
+    """A TrackingRoot scores as its path does, and the default config is 2d, car + pedestrian, HOTA /
+    CLEAR / Identity."""
+    gt = [_obj(f, 0, "Car", 15.0 + f, 2.0) for f in range(3)]
+    root, trackers = make_case(tmp_path, gt, gt[:2], 3)
+    by_path = evaluate(root, trackers)
+    by_root = evaluate(TrackingRoot(root), trackers)
+    assert by_root.summary == by_path.summary and by_root.sequences == by_path.sequences
+    cfg = by_path.config
+    assert (cfg.sim, cfg.classes, cfg.metrics) == ("2d", ("car", "pedestrian"), ("hota", "clear", "identity"))
+    assert set(by_path.summary["trk"]) == {"car", "pedestrian"}
+    _check(by_path.summary["trk"]["car"], {"MOTA": 200 / 3, "IDF1": 80})
 
 
 def test_cli_writes_json_csv_plots_report(tmp_path: Path) -> None:

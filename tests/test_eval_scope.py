@@ -15,7 +15,7 @@ from dft_cli.main import app
 from PIL import Image
 from typer.testing import CliRunner
 
-from dft_bench.eval import evaluate
+from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.eval.report import curve_figure, write_reports
 from dft_bench.eval.runner import sequence_text
 from dft_data.errors import DftInputError
@@ -78,7 +78,8 @@ def test_default_scope_is_the_training_seqmap(kitti_tracking: Path, tmp_path: Pa
 def test_allow_missing_counts_them_empty(kitti_tracking: Path, tmp_path: Path) -> None:
     trackers = tmp_path / "trackers"
     _results(kitti_tracking, trackers / "trk" / "data", ["0012"])
-    res = evaluate(kitti_tracking, trackers, classes=("car",), metrics=("clear",), allow_missing=True)
+    res = evaluate(kitti_tracking, trackers, config=EvalConfig(classes=("car",), metrics=("clear",)),
+                   allow_missing=True)
     assert len(res.sequences) == 21 and "seqmap.training" in res.scope
     assert len(res.warnings) == 1 and res.warnings[0].startswith("20 result files missing, counted as empty")
     per_seq = res.per_sequence["trk"]["car"]
@@ -92,13 +93,15 @@ def test_without_a_seqmap_the_sequences_with_results(kitti_tracking: Path, tmp_p
     _results(kitti_tracking, trackers / "a" / "data", ["0012", "0014"])
     _results(kitti_tracking, trackers / "b" / "data", ["0014"])
     with pytest.raises(DftInputError, match=r"1 result file missing .*b/data: 0012.txt \("):
-        evaluate(root, trackers, classes=("car",), metrics=("clear",))
-    res = evaluate(root, trackers, classes=("car",), metrics=("clear",), allow_missing=True)
+        evaluate(root, trackers, config=EvalConfig(classes=("car",), metrics=("clear",)))
+    res = evaluate(root, trackers, config=EvalConfig(classes=("car",), metrics=("clear",)),
+                   allow_missing=True)
     assert res.sequences == ("0012", "0014")
     assert res.scope == f"scoring 2 sequences with result files: 0012 0014 (no seqmap in {root})"
     assert res.summary["a"]["car"]["MOTA"] == 100.0
     (root / "evaluate_tracking.seqmap.one").write_text("0014 empty 000000 000106\n")
-    res = evaluate(root, trackers, classes=("car",), metrics=("clear",), allow_missing=True)
+    res = evaluate(root, trackers, config=EvalConfig(classes=("car",), metrics=("clear",)),
+                   allow_missing=True)
     assert res.scope.endswith(f"(no evaluate_tracking.seqmap.training in {root}, only one)")
     assert res.sequences == ("0012", "0014")
 
@@ -129,7 +132,8 @@ def test_result_layouts(kitti_tracking: Path, tmp_path: Path, layout: str) -> No
     base = tmp_path / "results"
     _results(kitti_tracking, base / folder, ["0012"])
     trackers = base if layout in ("trackeval", "named_data_0") else base / "trk"
-    res = evaluate(kitti_tracking, trackers, ["0012"], classes=("car",), metrics=("clear",))
+    res = evaluate(kitti_tracking, trackers, ["0012"],
+                   config=EvalConfig(classes=("car",), metrics=("clear",)))
     assert res.trackers == ("trk",)
     assert res.summary["trk"]["car"]["TP"] == res.summary["trk"]["car"]["GT_Dets"] > 0
 
@@ -150,7 +154,7 @@ def test_curves_one_legend_and_no_empty_class(kitti_tracking: Path, tmp_path: Pa
     trackers = tmp_path / "trackers"
     _results(kitti_tracking, trackers / "trk" / "data", ["0018"])
     _results(kitti_tracking, trackers / "other" / "data", ["0018"])
-    res = evaluate(kitti_tracking, trackers, ["0018"], classes=("car", "cyclist"))
+    res = evaluate(kitti_tracking, trackers, ["0018"], config=EvalConfig(classes=("car", "cyclist")))
     fig = curve_figure(res, "car")
     assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
     assert [t.get_text() for t in fig.legends[0].get_texts()][0].startswith("other: HOTA 100.00")

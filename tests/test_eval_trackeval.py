@@ -75,7 +75,7 @@ def _trackeval_gt_folder(kitti_tracking: Path, tmp: Path, seqmap: str | None = N
 def test_2d_equals_trackeval_kitti2dbox(kitti_tracking: Path, perturbed: Path, tmp_path: Path) -> None:
     ref = _trackeval_kitti2dbox(_trackeval_gt_folder(kitti_tracking, tmp_path), perturbed, "training",
                                 tmp_path / "te_out")["pert"]
-    res = evaluate(kitti_tracking, perturbed, sim="2d")
+    res = evaluate(kitti_tracking, perturbed)
     ours = res.details["pert"]
     assert len(ours["car"]) == 22  # 21 sequences and the combination
     compared = 0

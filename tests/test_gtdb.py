@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from dft_cli.main import app
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
 from dft_data.errors import DftInputError
 from dft_data.geometry import SE3, box_poses, points_in_boxes, transform_boxes
@@ -349,3 +351,31 @@ def test_interrupted_build_resumes_to_the_same_database(
     assert not (tmp_path / "cut" / "objects.npz").exists()
     build_gtdb(ObjectRoot(kitti_object), tmp_path / "cut")
     assert _folder_bytes(tmp_path / "cut") == _folder_bytes(full.path)
+
+
+def test_dask_cluster_gives_the_bytes_of_one_and_two_workers(
+    kitti_object: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Three one-frame units serially, on a forced pool of two and on a Dask cluster (through the API and
+    the command line's --scheduler): the same database and manifest bytes."""
+    from dask.distributed import LocalCluster
+
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
+    monkeypatch.setattr("dft_data.gtdb.build.OBJECT_CHUNK", 1)
+    build_gtdb(ObjectRoot(kitti_object), tmp_path / "one")
+    build_gtdb(ObjectRoot(kitti_object), tmp_path / "two", workers=2)
+    one = _folder_bytes(tmp_path / "one")
+    assert len(json.loads(one["manifest.json"])["units"]) == 3 and _folder_bytes(tmp_path / "two") == one
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        build_gtdb(ObjectRoot(kitti_object), tmp_path / "dask", scheduler=address)
+        seen = len(cluster.scheduler.transition_log)
+        assert seen > 0  # a fresh cluster: these are the API run's units
+        args = ["gtdb", str(kitti_object), str(tmp_path / "dask_cli"), "--scheduler", address,
+                "--no-progress"]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+        assert len(cluster.scheduler.transition_log) > seen  # the frames were cut on the cluster
+    assert _folder_bytes(tmp_path / "dask") == one
+    assert _folder_bytes(tmp_path / "dask_cli") == one
+    assert not (tmp_path / "dask" / ".gtdb_parts").exists()

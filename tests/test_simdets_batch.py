@@ -50,6 +50,33 @@ def test_files_are_the_simulated_rows_on_one_or_two_workers(
     assert manifest["counts"]["frames"] == sum(root.num_frames(s) for s in SEQS)
 
 
+def test_dask_cluster_gives_the_bytes_of_one_and_two_workers(
+    kitti_tracking: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two sequences serially, on a forced pool of two and on a Dask cluster (through the API and the
+    command line's --scheduler): the same bytes in every file, manifest included."""
+    from dask.distributed import LocalCluster
+
+    monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)
+    write_simulated_detections(TrackingRoot(kitti_tracking), tmp_path / "one", SEQS, seed=7)
+    write_simulated_detections(TrackingRoot(kitti_tracking), tmp_path / "two", SEQS, seed=7, workers=2)
+    one = _files(tmp_path / "one")
+    assert len(one) == 5 and _files(tmp_path / "two") == one
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        write_simulated_detections(TrackingRoot(kitti_tracking), tmp_path / "dask", SEQS, seed=7,
+                                   scheduler=address)
+        seen = len(cluster.scheduler.transition_log)
+        assert seen > 0  # a fresh cluster: these are the API run's sequences
+        args = ["simdets", str(kitti_tracking), str(tmp_path / "dask_cli"), "--seqs", "1,6", "--seed", "7",
+                "--scheduler", address, "--no-progress"]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+        assert len(cluster.scheduler.transition_log) > seen  # the sequences ran on the cluster
+    assert _files(tmp_path / "dask") == one
+    assert _files(tmp_path / "dask_cli") == one
+
+
 def test_rerun_resumes_other_options_refused_overwrite_replaces(kitti_tracking: Path, tmp_path: Path) -> None:
     root = TrackingRoot(kitti_tracking)
     out = tmp_path / "sim"

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from dft_bench.eval import evaluate
+from dft_bench.eval import EvalConfig, evaluate
 from dft_bench.trackers.runner import parse_tracker_key, run_tracker
 from dft_data.hardset import HardsetConfig, make_hardset
 from dft_data.kitti import TrackingRoot, write_tracking_labels
@@ -30,7 +30,8 @@ def scores(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, dict
         write_tracking_labels(base / f"{name}_dets" / "0000.txt", lab)
         for key in KEYS:
             run_tracker(root, base / f"{name}_dets", base / f"{name}_trk", parse_tracker_key(key), ["0000"])
-        res = evaluate(base / name, base / f"{name}_trk", ["0000"], sim="3d", classes=("car",))
+        res = evaluate(base / name, base / f"{name}_trk", ["0000"],
+                       config=EvalConfig(sim="3d", classes=("car",)))
         out[name] = {k: res.summary[k]["car"] for k in KEYS}
     return out
 

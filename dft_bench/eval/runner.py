@@ -23,7 +23,7 @@ import trackeval
 
 from dft_bench.eval.ab3dmot_protocol import samota_json
 from dft_bench.eval.bootstrap import frame_windows, window_data
-from dft_bench.eval.config import CLASS_RULES, DEFAULT_METRICS, EvalConfig
+from dft_bench.eval.config import CLASS_RULES, EvalConfig
 from dft_bench.eval.data import TrackRows, empty_rows, read_tracking_file, sequence_lengths
 from dft_bench.eval.identity import SparseIdentity
 from dft_bench.eval.kitti3d import ScoredSequence, scored_sequence
@@ -229,55 +229,52 @@ def _all_present(seqmap: Path, folders: Mapping[str, Path]) -> bool:
 
 
 def evaluate(
-    gt_root: Path,
+    gt_root: TrackingRoot | Path,
     trackers_dir: Path,
     sequences: list[str] | None = None,
-    sim: str = "2d",
-    classes: tuple[str, ...] = ("car", "pedestrian"),
+    config: EvalConfig = EvalConfig(),
     trackers: list[str] | None = None,
     *,
-    metrics: tuple[str, ...] = DEFAULT_METRICS,
-    config: EvalConfig | None = None,
     progress: PhaseProgress | None = None,
     allow_missing: bool = False,
 ) -> EvalResult:
     """Score every tracker in ``trackers_dir`` (any layout of :mod:`dft_bench.eval.layouts`) on the
-    sequences of the KITTI tracking root ``gt_root`` that :func:`choose_sequences` picks. ``config`` (if
-    given) replaces sim / classes / metrics. A scored sequence without a result file is an input error
+    sequences of the KITTI tracking root ``gt_root`` (a :class:`TrackingRoot`, or its path: then
+    its training subset) that :func:`choose_sequences` picks, with the similarity, classes, metrics and
+    preprocessing rules of ``config``. A scored sequence without a result file is an input error
     unless ``allow_missing`` (then an empty result, with one warning); bad input raises
     :class:`DftInputError` naming the file and line. ``progress`` (a :class:`PhaseProgress`) hears of
     every scored sequence and sAMOTA point."""
-    cfg = config or EvalConfig(sim=sim, classes=tuple(classes), metrics=tuple(metrics))
-    need_calib = cfg.sim != "2d" or ("samota" in cfg.metrics and cfg.samota_protocol == "dft")
+    need_calib = config.sim != "2d" or ("samota" in config.metrics and config.samota_protocol == "dft")
     inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, need_calib)
     names, seqs, calibs = list(inp.folders), inp.seqs, inp.calibs
-    metric_objs = _metric_objects(cfg)
+    metric_objs = _metric_objects(config)
 
     details: dict[str, dict[str, dict[str, dict[str, dict[str, Any]]]]] = {}
     advance = _ticker(progress, "evaluating", len(names) * len(seqs))
     for name in names:
-        per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in cfg.classes}
+        per_cls: dict[str, dict[str, dict[str, dict[str, Any]]]] = {c: {} for c in config.classes}
         scored: dict[str, ScoredSequence] = {}
         for s in seqs:
-            scored[s] = inp.scored(name, s, cfg.sim)
-            datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in cfg.classes], cfg)
-            for c, data in zip(cfg.classes, datas, strict=True):
+            scored[s] = inp.scored(name, s, config.sim)
+            datas = preprocess_sequence(scored[s], [CLASS_RULES[c] for c in config.classes], config)
+            for c, data in zip(config.classes, datas, strict=True):
                 per_cls[c][s] = {m: _eval_sequence(obj, data) for m, obj in metric_objs.items()}
             advance()
-        for c in cfg.classes:
+        for c in config.classes:
             by_seq = per_cls[c]
             per_cls[c][COMBINED] = {
                 m: obj.combine_sequences({s: by_seq[s][m] for s in seqs})
                 for m, obj in metric_objs.items()
             }
-            if "samota" in cfg.metrics:
-                on_point = _ticker(progress, f"sAMOTA {name} {c}", cfg.samota_points)
-                own = cfg.samota_protocol == "ab3dmot"  # its own overlaps from the rows
+            if "samota" in config.metrics:
+                on_point = _ticker(progress, f"sAMOTA {name} {c}", config.samota_points)
+                own = config.samota_protocol == "ab3dmot"  # its own overlaps from the rows
                 sam_in = {s: scored[s] if own else _as_3d(scored[s], calibs[s]) for s in seqs}
-                per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], cfg, on_point)
+                per_cls[c][COMBINED]["sAMOTA"] = samota_scores(sam_in, CLASS_RULES[c], config, on_point)
         details[name] = per_cls
 
-    return _result(cfg, seqs, names, details, inp.warnings, inp.scope)
+    return _result(config, seqs, names, details, inp.warnings, inp.scope)
 
 
 @dataclass(frozen=True)
@@ -301,14 +298,14 @@ class _Inputs:
 
 
 def _read_inputs(
-    gt_root: Path,
+    gt_root: TrackingRoot | Path,
     trackers_dir: Path,
     sequences: list[str] | None,
     trackers: list[str] | None,
     allow_missing: bool,
     need_calib: bool,
 ) -> _Inputs:
-    root = TrackingRoot(gt_root)
+    root = gt_root if isinstance(gt_root, TrackingRoot) else TrackingRoot(gt_root)
     folders = list_trackers(Path(trackers_dir), trackers)
     seqs, scope = choose_sequences(root, sequences, folders)
     warnings = missing_results(root, Path(trackers_dir), folders, seqs, allow_missing, scope)
@@ -378,34 +375,33 @@ def _ticker(progress: PhaseProgress | None, phase: str, total: int) -> Callable[
 
 
 def evaluate_units(
-    gt_root: Path,
+    gt_root: TrackingRoot | Path,
     trackers_dir: Path,
     sequences: list[str],
     window: int,
-    sim: str = "2d",
-    classes: tuple[str, ...] = ("car", "pedestrian"),
+    config: EvalConfig = EvalConfig(),
     trackers: list[str] | None = None,
     allow_missing: bool = False,
 ) -> tuple[list[str], dict[str, dict[str, list[dict[str, Any]]]]]:
     """TrackEval's HOTA results of frame windows, the bootstrap's units when sequences are few.
 
-    Each sequence is preprocessed as :func:`evaluate` does, then cut into windows of about ``window``
-    frames (:func:`dft_bench.eval.bootstrap.frame_windows`), each window scored as a sequence of its own.
+    Each sequence is preprocessed as :func:`evaluate` does with ``config`` (whose ``metrics`` are not
+    used: HOTA only), then cut into windows of about ``window`` frames
+    (:func:`dft_bench.eval.bootstrap.frame_windows`), each window scored as a sequence of its own.
     Returns the unit names (``SSSS[start:stop]``, sequence then window order) and
     ``{tracker: {class: [HOTA result dict per unit]}}`` in that order. Result files are found and checked
     as in :func:`evaluate`."""
-    cfg = EvalConfig(sim=sim, classes=tuple(classes), metrics=("hota",))
-    inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, cfg.sim != "2d")
+    inp = _read_inputs(gt_root, trackers_dir, sequences, trackers, allow_missing, config.sim != "2d")
     seqs = inp.seqs
     hota = trackeval.metrics.HOTA()
     windows = {s: frame_windows(inp.lengths[s], window) for s in seqs}
     units = [f"{s}[{a}:{b}]" for s in seqs for a, b in windows[s]]
     out: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for name in inp.folders:
-        out[name] = {c: [] for c in cfg.classes}
+        out[name] = {c: [] for c in config.classes}
         for s in seqs:
-            rules = [CLASS_RULES[c] for c in cfg.classes]
-            datas = preprocess_sequence(inp.scored(name, s, cfg.sim), rules, cfg)
-            for c, data in zip(cfg.classes, datas, strict=True):
+            rules = [CLASS_RULES[c] for c in config.classes]
+            datas = preprocess_sequence(inp.scored(name, s, config.sim), rules, config)
+            for c, data in zip(config.classes, datas, strict=True):
                 out[name][c] += [_eval_sequence(hota, window_data(data, a, b)) for a, b in windows[s]]
     return units, out
