@@ -155,17 +155,11 @@ def _check_out(out: Path, inputs: list[Path]) -> None:
             raise DftInputError(p, f"an input inside what the bench writes in {out}; choose another --out")
 
 
-def _phase(progress: PhaseProgress | None, phase: str, total: int) -> Callable[[], None]:
-    """A no-argument ``advance`` counting the frames of one phase into ``progress``."""
-    done = 0
-
-    def advance() -> None:
-        nonlocal done
-        done += 1
-        if progress is not None:
-            progress(phase, done, total)
-
-    return advance
+def _in_phase(progress: PhaseProgress | None, phase: str) -> Callable[[int, int], None] | None:
+    """``progress(done, total)`` of one phase of a :class:`PhaseProgress` (None for None)."""
+    if progress is None:
+        return None
+    return lambda done, total: progress(phase, done, total)
 
 
 def model_detections(
@@ -173,19 +167,20 @@ def model_detections(
     out: Path,
     sequences: list[str],
     model: Any,
-    advance: Callable[[], None] = lambda: None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
     """The joint model's detections of every scan, written as KITTI result files ``OUT/SSSS.txt``;
-    ``advance`` is called once per frame."""
+    ``progress(done, total)`` hears of every scan (total: the scans of all sequences)."""
+    scans = {seq: root.scan_frames(seq) for seq in sequences}
+    total, done = sum(len(f) for f in scans.values()), 0
     for seq in sequences:
         calib = root.calib(seq)
-        scans = set(root.scan_frames(seq))
         parts = []
-        for frame in range(root.num_frames(seq)):
-            if frame not in scans:
-                continue
+        for frame in scans[seq]:
             boxes, scores, classes = model.detect(np.array(root.read_scan(seq, frame)))
-            advance()
+            done += 1
+            if progress is not None:
+                progress(done, total)
             if len(boxes):
                 parts.append(lidar_boxes_to_labels(boxes, calib, list(classes), frames=frame, scores=scores))
         rows = (
@@ -232,7 +227,6 @@ def _track_all(
     for name, tr in roots.items():
         trk_dir = out / "trackers" / name
         timings[name] = {}
-        total = sum(tr.num_frames(s) for s in seqs)
         for key in keys:
             spec = parse_tracker_key(key, -math.inf if cfg.min_score is None else cfg.min_score)
             dets_dir = det_dirs[name]
@@ -240,13 +234,10 @@ def _track_all(
             if key == MODEL_KEY:
                 dets_dir = out / "dets" / f"{name}_model"
                 log(f"model detections ({name})")
-                advance = _phase(progress, f"{name}: model detections", total)
-                model_detections(tr, dets_dir, seqs, model, advance)
+                model_detections(tr, dets_dir, seqs, model, _in_phase(progress, f"{name}: model detections"))
                 source = ModelFlow(model)
-            phase = f"{name}: {key}"
             summary: RunSummary = run_tracker(
-                tr, dets_dir, trk_dir, spec, seqs, source,
-                None if progress is None else (lambda done, n, phase=phase: progress(phase, done, n)),
+                tr, dets_dir, trk_dir, spec, seqs, source, _in_phase(progress, f"{name}: {key}")
             )
             timings[name][key] = {
                 "frames": summary.frames,
@@ -367,12 +358,12 @@ def _evaluate_all(
             log(f"evaluating {name} ({sim})")
             trk_dir = out / "trackers" / name
             ecfg = EvalConfig(sim=sim, classes=cfg.classes)
-            res = evaluate(tr.path, trk_dir, seqs, config=ecfg, trackers=keys)
+            res = evaluate(tr, trk_dir, seqs, config=ecfg, trackers=keys)
             if by_seq:
                 per_unit = {k: {c: [d[s]["HOTA"] for s in seqs] for c, d in res.details[k].items()}
                             for k in keys}
             else:
-                unit_names, per_unit = evaluate_units(tr.path, trk_dir, seqs, bcfg.window_frames, ecfg, keys)
+                unit_names, per_unit = evaluate_units(tr, trk_dir, seqs, bcfg.window_frames, ecfg, keys)
             units: dict[str, dict[str, UnitCounts]] = {
                 k: {c: unit_counts(v) for c, v in per_cls.items()} for k, per_cls in per_unit.items()
             }

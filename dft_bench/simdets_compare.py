@@ -154,7 +154,7 @@ def tracking_scores(
 ) -> dict[str, dict[str, float]]:
     """ab3dmot (no score threshold) on the detections, TrackEval 2D: {class: {HOTA, DetA, AssA}}."""
     run_tracker(root, dets_dir, out, parse_tracker_key(TRACKER), sequences)
-    res = evaluate(root.path, out, list(sequences), config=EvalConfig(sim="2d", classes=EVAL_CLASSES),
+    res = evaluate(root, out, list(sequences), config=EvalConfig(sim="2d", classes=EVAL_CLASSES),
                    trackers=[TRACKER])
     return {c: {k: round(float(res.summary[TRACKER][c][k]), 3) for k in METRICS} for c in EVAL_CLASSES}
 

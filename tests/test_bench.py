@@ -172,7 +172,9 @@ def test_model_flow_source_through_detflowtrack(tmp_path: Path) -> None:
     from dft_bench.trackers.flow_sources import ModelFlow
 
     root = TrackingRoot(build_world(tmp_path / "root", seqs=1, frames=3))
-    model_detections(root, tmp_path / "dets", ["0000"], model)
+    calls: list[tuple[int, int]] = []
+    model_detections(root, tmp_path / "dets", ["0000"], model, lambda done, n: calls.append((done, n)))
+    assert calls == [(1, 3), (2, 3), (3, 3)]  # one call a scan
     s = run_tracker(root, tmp_path / "dets", tmp_path / "out", TrackerSpec("detflowtrack", "model"), ["0000"],
                     flow_source=ModelFlow(model))
     assert s.key == MODEL_KEY and (tmp_path / "out" / MODEL_KEY / "data" / "0000.txt").is_file()
