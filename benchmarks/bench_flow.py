@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import multiprocessing
 import os
 import tempfile
 import time
@@ -116,6 +117,28 @@ def _cpu_with_children() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
+def _floor_unit(work: tuple[PairJob, str, str]) -> None:
+    job, scan_t, out = work
+    _floor(job, scan_t, Path(out))
+
+
+def floor_scaling(root: TrackingRoot, seqs: list[str], tmp: Path) -> tuple[float, float]:
+    """Wall time of the I/O floor of every pair of ``seqs`` in this process and on two forked processes:
+    what two workers can gain at best on this machine's memory and file system."""
+    work = [(job, str(root.velodyne_path(s, job.frame_t)), str(tmp / "floor" / f"{s}_{job.frame_t:06d}.npz"))
+            for s in seqs for job in plan_sequence(root, s, tmp / "floor_plan", FlowConfig()).jobs]
+    for w in work:  # page cache warm for both timings
+        _floor_unit(w)
+    t0 = time.perf_counter()
+    for w in work:
+        _floor_unit(w)
+    one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        list(pool.imap_unordered(_floor_unit, work, chunksize=8))
+    return one, time.perf_counter() - t0
+
+
 def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp: Path) -> None:
     """Wall time of `run_flow` on >= ``pairs`` pairs with 1 and 2 workers, and the speed-up."""
     per_seq = root.num_frames(seq) - 1
@@ -140,6 +163,9 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
           f"2 workers / 1 worker: {one / two:.2f}x (target >= 1.6x)")
     print(f"CPU s (this process + its workers, start-up included): 1 worker {np.median(cpu[1]):.2f}, "
           f"2 workers {np.median(cpu[2]):.2f}")
+    f1, f2 = floor_scaling(root, seqs, tmp)
+    print(f"I/O floor alone (read both scans, write the npz): 1 process {f1:.2f} s, 2 processes {f2:.2f} s: "
+          f"{f1 / f2:.2f}x, the most two workers can gain here")
     print("load average (1, 5, 15 min) after the runs: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
           + f" on {os.cpu_count()} cores")
 
