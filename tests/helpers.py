@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from dft_bench.model.config import BackboneConfig, ModelConfig
 from dft_data.atomic import write_npz
 from dft_data.flow.pairs import FramePair
 from dft_data.geometry import SE3, bev_intersection, box_motion, points_in_boxes
@@ -24,6 +25,22 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 KITTI_TRACKING = SHARED_DATA / "kitti_tracking"
 KITTI_OBJECT = SHARED_DATA / "kitti_object_samples"
 REAL_CALIB = KITTI_TRACKING / "calib" / "0000.txt"
+
+#: A joint-model config small enough to train a few steps in a test (set-abstraction backbone).
+SMALL_MODEL = ModelConfig(
+    num_keypoints=96,
+    input_points=900,
+    point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0),
+    backbone=BackboneConfig(sa1_k=8, sa1_channels=(8, 16), sa2_k=8, sa2_channels=(16, 16)),
+    det_channels=16,
+    flow_channels=16,
+    cost_channels=(16,),
+    flow_k=8,
+    flow_conv_weights=4,
+    flow_conv_channels=(16,),
+    flow_mlp_channels=(16,),
+    min_votes=1,
+)
 
 
 # --- the flow world: boxes with fixed surface points, exact flow truth in training/sim_flow -----------

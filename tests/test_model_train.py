@@ -13,30 +13,16 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from dft_cli.main import app  # noqa: E402
+from helpers import SMALL_MODEL as SMALL  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
-from dft_bench.model.config import BackboneConfig, Config, ModelConfig, TrainConfig  # noqa: E402
+from dft_bench.model.config import Config, ModelConfig, TrainConfig  # noqa: E402
 from dft_bench.model.data import IGNORE, TrainingPair, build_training_pair, select_points  # noqa: E402
 from dft_bench.model.heads import BOX_CODE, NUM_SEG  # noqa: E402
 from dft_bench.model.network import build_network  # noqa: E402
-from dft_bench.model.train import CHECKPOINT, WEIGHTS, train  # noqa: E402
+from dft_bench.model.train import CHECKPOINT, LOSS_NAMES, WEIGHTS, train  # noqa: E402
 from dft_data.flow.labels import compute_flow  # noqa: E402
 from dft_data.geometry import SE3, box_motion  # noqa: E402
-
-SMALL = ModelConfig(
-    num_keypoints=96,
-    input_points=900,
-    point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0),
-    backbone=BackboneConfig(sa1_k=8, sa1_channels=(8, 16), sa2_k=8, sa2_channels=(16, 16)),
-    det_channels=16,
-    flow_channels=16,
-    cost_channels=(16,),
-    flow_k=8,
-    flow_conv_weights=4,
-    flow_conv_channels=(16,),
-    flow_mlp_channels=(16,),
-    min_votes=1,
-)
 
 
 @dataclass(frozen=True)
@@ -144,7 +130,7 @@ def test_a_few_steps_reduce_the_loss(tmp_path: Path) -> None:
     source = ToySource(1, SMALL)
     result = train(_cfg(30), tmp_path / "run", source)
     h = result.history
-    assert h.shape == (30, 4)
+    assert h.shape == (30, len(LOSS_NAMES))
     assert h[-5:, 0].mean() < 0.7 * h[:5, 0].mean()
     assert h[-5:, 3].mean() < h[:5, 3].mean()  # the flow loss too
     assert (tmp_path / "run" / WEIGHTS).is_file()

@@ -16,10 +16,11 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from dft_bench.model.bev import decode_centers, rotated_nms
 from dft_bench.model.checkpoint import one_line, read_state
-from dft_bench.model.config import Config, config_from_dict
+from dft_bench.model.config import CLASSES, Config, config_from_dict
 from dft_bench.model.data import select_points
-from dft_bench.model.heads import vote_and_nms
+from dft_bench.model.heads import MEAN_SIZES, vote_and_nms
 from dft_bench.model.network import DetFlowNet, FrameEncoding, build_network
 from dft_data.errors import DftInputError
 
@@ -90,6 +91,17 @@ class ModelRunner:
 
     def _detections(self, enc: FrameEncoding) -> Detections:
         c = self.cfg
+        if enc.heatmap is not None and enc.center_codes is not None:
+            boxes, scores, cls = decode_centers(
+                enc.heatmap,
+                enc.center_codes,
+                self.model.backbone.grid,
+                MEAN_SIZES,
+                c.center_max_objects,
+                c.center_score_threshold,
+            )
+            keep = rotated_nms(boxes, scores, cls, c.center_nms_iou)
+            return Detections(boxes[keep], scores[keep], [CLASSES[int(k)] for k in cls[keep]])
         boxes, scores, classes = vote_and_nms(
             enc.boxes.cpu().double().numpy(),
             enc.scores.cpu().double().numpy(),

@@ -1,8 +1,9 @@
 """Point-feature backbones behind one interface: ``backbone(points (N, 4), keypoints (M, 3)) -> (M, C)``.
 
 The paper uses PV-RCNN's voxel set abstraction; here a light PointNet++-style set abstraction that
-trains on a CPU. Any module with the :class:`PointBackbone` signature and an ``out_channels`` attribute
-can replace it through :func:`build_backbone`.
+trains on a CPU, and (:mod:`dft_bench.model.bev`) a pillar BEV backbone whose map the key points gather.
+Any module with the :class:`PointBackbone` signature and an ``out_channels`` attribute can replace them
+through :func:`dft_bench.model.network.build_backbone`.
 """
 
 from __future__ import annotations
@@ -69,10 +70,3 @@ class SetAbstractionBackbone(nn.Module):
         f1 = self.sa1(keypoints, points[:, :3], points[:, 3:4])
         f2 = self.sa2(keypoints, keypoints, f1)
         return torch.cat([f1, f2, keypoints[:, 2:3]], dim=-1)
-
-
-def build_backbone(cfg: BackboneConfig) -> nn.Module:
-    """The backbone named by ``cfg.name``."""
-    if cfg.name == "set_abstraction":
-        return SetAbstractionBackbone(cfg)
-    raise ValueError(f"unknown backbone {cfg.name!r}")

@@ -15,16 +15,23 @@ from typing import Any, TypeVar
 
 from dft_data.errors import DftInputError
 
+BACKBONES: tuple[str, ...] = ("set_abstraction", "pillar_vsa")
+"""The backbones a config can name."""
+
 CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 """Foreground classes; segmentation label 0 is background, label k is ``CLASSES[k - 1]``."""
 
 
 @dataclass(frozen=True)
 class BackboneConfig:
-    """Set-abstraction backbone: two grouping stages around the key points.
+    """The key-point backbone.
 
-    name: the backbone registered in :mod:`dft_bench.model.backbone`; sa1_k: raw points grouped per key
-    point; sa2_k: key points grouped per key point; channels of the two shared MLPs.
+    name: ``set_abstraction`` (two grouping stages around the key points, :mod:`dft_bench.model.backbone`)
+    or ``pillar_vsa`` (a pillar BEV CNN whose map the key points gather, beside the first grouping stage,
+    with a centre-based detection head on the map, :mod:`dft_bench.model.bev`); sa1_k: raw points grouped
+    per key point; sa2_k: key points grouped per key point (set_abstraction only); channels of the shared
+    MLPs; pillar_size (m): side of a BEV pillar; pillar_channels: the pillar encoder's width;
+    bev_channels: widths of the CNN's three stages (strides 1, 2 and 4 of the pillar grid).
     """
 
     name: str = "set_abstraction"
@@ -32,6 +39,9 @@ class BackboneConfig:
     sa1_channels: tuple[int, ...] = (32, 64)
     sa2_k: int = 16
     sa2_channels: tuple[int, ...] = (64, 128)
+    pillar_size: float = 0.4
+    pillar_channels: int = 32
+    bev_channels: tuple[int, ...] = (32, 64, 128)
 
 
 @dataclass(frozen=True)
@@ -43,7 +53,10 @@ class ModelConfig:
     det_channels / flow_channels: widths of the two parallel feature MLPs; cost_k: the K nearest points
     of frame t per point of frame t-1 in the cost layer; guidance: detection-guided weights (eq. 4-6)
     or, off, the learned weight w = MLP(p_i - p_j) of eq. 3; guidance_eps (m): added to both distances
-    before the reciprocal; flow_k: neighbours of the point-conv flow calculation layer;
+    before the reciprocal; flow_k: neighbours of the point-conv flow calculation layer; center_*: the
+    centre head of the ``pillar_vsa`` backbone (hidden width, smallest heatmap radius in output cells, most
+    objects a frame, score threshold and rotated-NMS IoU of its boxes), whose boxes are then the model's
+    detections (else the key points' voted boxes: score_threshold, nms_iou, min_votes);
     keypoint_ground_height (m): when > 0, key points are sampled only among the points more than this
     above the lowest point of their BEV cell (``keypoint_ground_cell`` m square), so that the ground
     does not take most of them (all points when fewer remain than key points); 0: FPS over all points.
@@ -69,6 +82,11 @@ class ModelConfig:
     score_threshold: float = 0.5
     nms_iou: float = 0.1
     min_votes: int = 3
+    center_hidden: int = 64
+    center_min_radius: int = 2
+    center_max_objects: int = 64
+    center_score_threshold: float = 0.1
+    center_nms_iou: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -97,6 +115,8 @@ class TrainConfig:
     seg_weight: float = 1.0
     box_weight: float = 1.0
     flow_weight: float = 1.0
+    center_weight: float = 1.0
+    center_box_weight: float = 0.25
     checkpoint_every: int = 100
     seed: int = 0
     device: str = "auto"
@@ -209,7 +229,19 @@ def validate(cfg: Config, path: Path) -> None:
         (m.keypoint_ground_height >= 0, "model.keypoint_ground_height must be >= 0"),
         (m.keypoint_ground_cell > 0, "model.keypoint_ground_cell must be > 0"),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
-        (m.backbone.name in ("set_abstraction",), f"unknown backbone {m.backbone.name!r}"),
+        (
+            m.backbone.name in BACKBONES,
+            f"unknown backbone {m.backbone.name!r}; known: {', '.join(BACKBONES)}",
+        ),
+        (
+            m.backbone.pillar_size > 0 and len(m.backbone.bev_channels) == 3,
+            "model.backbone: pillar_size must be > 0 and bev_channels three widths",
+        ),
+        (0.0 < m.center_score_threshold < 1.0, "model.center_score_threshold must be in (0, 1)"),
+        (
+            m.center_max_objects >= 1 and m.center_min_radius >= 0,
+            "model.center_max_objects must be >= 1 and model.center_min_radius >= 0",
+        ),
         (
             t.steps >= 1 and t.batch_pairs >= 1 and t.checkpoint_every >= 1,
             "train steps/batch/checkpoint >= 1",

@@ -69,7 +69,8 @@ class TrainingPair:
     points1 (N1, 4) / points2 (N2, 4) float32: the network's input points; seg1 (N1,) / seg2 (N2,) int64
     segmentation labels; point_boxes1 (N1, 7) / point_boxes2 (N2, 7) float32 boxes holding the points;
     flow (N1, 3) float32 labels; inbox (N1,) bool: in an object box with a valid flow (the mask of eq. 8);
-    boxes1 (M1, 7) / classes1 (M1,) and boxes2 / classes2: the frames' object boxes of CLASSES.
+    boxes1 (M1, 7) / classes1 (M1,) and boxes2 / classes2: the frames' object boxes of CLASSES;
+    box_points1 (M1,) / box_points2 (M2,): how many of the input points each of those boxes holds.
     """
 
     points1: NDArray[np.float32]
@@ -84,6 +85,8 @@ class TrainingPair:
     classes1: NDArray[np.str_]
     boxes2: NDArray[np.float64]
     classes2: NDArray[np.str_]
+    box_points1: NDArray[np.int64]
+    box_points2: NDArray[np.int64]
 
 
 def _class_boxes(
@@ -105,7 +108,15 @@ def build_training_pair(pair: FramePair, cfg: ModelConfig) -> TrainingPair:
     inbox = (idx1 >= 0) & np.asarray(pair.valid, dtype=bool)[s1]
     b1, c1 = _class_boxes(pair.boxes1, pair.classes1)
     b2, c2 = _class_boxes(pair.boxes2, pair.classes2)
-    return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2)
+    n1, n2 = _box_points(p1, b1), _box_points(p2, b2)
+    return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2, n1, n2)
+
+
+def _box_points(points: NDArray[np.float32], boxes: NDArray[np.float64]) -> NDArray[np.int64]:
+    if boxes.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    of = points_in_boxes(points[:, :3].astype(np.float64), boxes, DEFAULT_BOX_MARGIN)
+    return np.bincount(of[of >= 0], minlength=boxes.shape[0]).astype(np.int64)
 
 
 class RootPairs:

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from dft_bench.model.backbone import build_backbone, mlp
+from dft_bench.model.backbone import SetAbstractionBackbone, mlp
+from dft_bench.model.bev import CenterHead, PillarVSABackbone
 from dft_bench.model.config import ModelConfig
 from dft_bench.model.heads import (
     CostLayer,
@@ -26,7 +27,8 @@ class FrameEncoding:
 
     keypoint_index (M,) into the input points; keypoints (M, 3); flow_features (M, Cf); logits (M, 4);
     box_codes (M, BOX_CODE); boxes (M, 7) per-point boxes; scores (M,) foreground; classes (M,) 0..2;
-    detections (M, 8) the detection result vectors o_i.
+    detections (M, 8) the detection result vectors o_i; with the ``pillar_vsa`` backbone, the centre
+    head's heatmap logits (3, H, W) and box codes (REG_CODE, H, W) (None otherwise).
     """
 
     keypoint_index: Tensor
@@ -38,16 +40,34 @@ class FrameEncoding:
     scores: Tensor
     classes: Tensor
     detections: Tensor
+    heatmap: Tensor | None = None
+    center_codes: Tensor | None = None
+
+
+def build_backbone(cfg: ModelConfig) -> nn.Module:
+    """The backbone named by ``cfg.backbone.name``."""
+    if cfg.backbone.name == "set_abstraction":
+        return SetAbstractionBackbone(cfg.backbone)
+    if cfg.backbone.name == "pillar_vsa":
+        return PillarVSABackbone(cfg.backbone, cfg.point_range)
+    raise ValueError(f"unknown backbone {cfg.backbone.name!r}")
 
 
 class DetFlowNet(nn.Module):
-    """Detection and scene flow in one network (the paper's framework with a set-abstraction backbone)."""
+    """Detection and scene flow in one network (the paper's framework): a set-abstraction or pillar-BEV
+    backbone; with the latter, a centre head on the BEV map gives the detections (PV-RCNN's first stage)
+    while the key points keep their own detection head, whose results o_i guide the cost layer."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.backbone = build_backbone(cfg.backbone)
+        self.backbone = build_backbone(cfg)
         c = self.backbone.out_channels
+        self.center_head = (
+            CenterHead(self.backbone.bev_channels, cfg.center_hidden)
+            if isinstance(self.backbone, PillarVSABackbone)
+            else None
+        )
         self.det_mlp = mlp([c, cfg.det_channels])
         self.flow_mlp = mlp([c, cfg.flow_channels])
         self.det_head = DetectionHead(cfg.det_channels)
@@ -66,12 +86,28 @@ class DetFlowNet(nn.Module):
         """points (N, 4) x y z reflectance of one frame -> its :class:`FrameEncoding`."""
         idx = self.keypoint_index(points[:, :3])
         kp = points[idx, :3]
-        features = self.backbone(points, kp)
+        heatmap = center_codes = None
+        if self.center_head is not None:
+            bev = self.backbone.bev_map(points)
+            features = self.backbone.gather(points, kp, bev)
+            heatmap, center_codes = self.center_head(bev)
+        else:
+            features = self.backbone(points, kp)
         det_f, flow_f = self.det_mlp(features), self.flow_mlp(features)
         logits, codes = self.det_head(det_f)
         boxes, scores, classes = point_detections(kp, logits, codes)
         return FrameEncoding(
-            idx, kp, flow_f, logits, codes, boxes, scores, classes, detection_vectors(boxes, scores)
+            idx,
+            kp,
+            flow_f,
+            logits,
+            codes,
+            boxes,
+            scores,
+            classes,
+            detection_vectors(boxes, scores),
+            heatmap,
+            center_codes,
         )
 
     def keypoint_index(self, xyz: Tensor) -> Tensor:

@@ -20,9 +20,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dft_bench.model.bev import center_loss, center_targets
 from dft_bench.model.checkpoint import one_line, read_state
-from dft_bench.model.config import Config, config_from_dict
+from dft_bench.model.config import CLASSES, Config, config_from_dict
 from dft_bench.model.data import RootPairs, TrainingPair
+from dft_bench.model.heads import MEAN_SIZES
 from dft_bench.model.losses import box_loss, flow_loss, segmentation_loss
 from dft_bench.model.network import DetFlowNet, build_network
 from dft_data.atomic import atomic_path, write_json, write_text
@@ -37,7 +39,7 @@ CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "weights.pt"
 CONFIG = "config.json"
 HISTORY = "history.csv"
-LOSS_NAMES = ("total", "seg", "box", "flow")
+LOSS_NAMES = ("total", "seg", "box", "flow", "center")
 
 
 class PairSource(Protocol):
@@ -75,8 +77,15 @@ def build_model(cfg: Config) -> DetFlowNet:
 
 
 def sample_tensors(sample: TrainingPair, device: torch.device) -> dict[str, Tensor]:
-    """The arrays of a sample as tensors on ``device``."""
-    return {
+    """The arrays of a sample as tensors on ``device``; ``boxes1`` / ``cls1`` (and 2) are the object boxes
+    holding at least one input point, with class indices 0..2 (CPU: the centre targets are drawn there)."""
+    objects = {}
+    for n in ("1", "2"):
+        boxes, classes = getattr(sample, "boxes" + n), getattr(sample, "classes" + n)
+        seen = getattr(sample, "box_points" + n) > 0
+        objects["boxes" + n] = torch.from_numpy(np.ascontiguousarray(boxes[seen]))
+        objects["cls" + n] = torch.tensor([CLASSES.index(str(c)) for c in classes[seen]], dtype=torch.long)
+    return objects | {
         "points1": torch.from_numpy(sample.points1).to(device),
         "points2": torch.from_numpy(sample.points2).to(device),
         "seg1": torch.from_numpy(sample.seg1).to(device),
@@ -90,22 +99,33 @@ def sample_tensors(sample: TrainingPair, device: torch.device) -> dict[str, Tens
 
 def pair_losses(model: DetFlowNet, batch: dict[str, Tensor], cfg: Config) -> dict[str, Tensor]:
     """Losses of one pair: segmentation and box regression on both frames' key points, the in-box flow
-    RMSE on frame t-1's key points, and the weighted total."""
+    RMSE on frame t-1's key points, the centre head's weighted heatmap + box-code loss on both frames
+    (0 without one), and the weighted total."""
     e1, e2, flow = model(batch["points1"], batch["points2"])
-    seg = box = torch.zeros((), device=flow.device)
+    t = cfg.train
+    seg = box = center = torch.zeros((), device=flow.device)
     for e, n in ((e1, "1"), (e2, "2")):
         labels = batch["seg" + n][e.keypoint_index]
         seg = seg + segmentation_loss(e.logits, labels)
         box = box + box_loss(e.keypoints, e.box_codes, labels, batch["point_boxes" + n][e.keypoint_index])
+        if e.heatmap is not None and e.center_codes is not None:
+            targets = center_targets(
+                batch["boxes" + n].numpy(),
+                batch["cls" + n].numpy(),
+                model.backbone.grid,
+                cfg.model.center_min_radius,
+                MEAN_SIZES.numpy(),
+            )
+            hm, code = center_loss(e.heatmap, e.center_codes, targets)
+            center = center + t.center_weight * hm + t.center_box_weight * code
     fl = flow_loss(flow, batch["flow"][e1.keypoint_index], batch["inbox"][e1.keypoint_index].float())
-    t = cfg.train
-    total = t.seg_weight * seg + t.box_weight * box + t.flow_weight * fl
-    return {"total": total, "seg": seg, "box": box, "flow": fl}
+    total = t.seg_weight * seg + t.box_weight * box + t.flow_weight * fl + center
+    return {"total": total, "seg": seg, "box": box, "flow": fl, "center": center}
 
 
 @dataclass(frozen=True)
 class TrainResult:
-    """Where a run left its outputs and its per-step losses (steps, 4) in LOSS_NAMES order."""
+    """Where a run left its outputs and its per-step losses (steps, 5) in LOSS_NAMES order."""
 
     out_dir: Path
     steps_run: int
@@ -183,7 +203,8 @@ def train(
             model.load_state_dict(state["model"])
             opt.load_state_dict(state["optimizer"])
             step = int(state["step"])
-            hist = state["history"].tolist()
+            # runs from before the centre head have four loss columns; its loss was 0 there
+            hist = [row + [0.0] * (len(LOSS_NAMES) - len(row)) for row in state["history"].tolist()]
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
             raise DftInputError(ckpt, f"not a checkpoint of this run's model: {one_line(e)}") from None
     start = step
