@@ -1,9 +1,10 @@
 """Augmented pairs per second per core against the time to load the pair (`dft_data.flow.pairs.load_pair`,
 scans + labels + flow computed on the fly), on a synthetic root.
 
-    .venv/bin/python benchmarks/bench_augment.py [--frames 12] [--seed 0]
+    .venv/bin/python benchmarks/bench_augment.py [--frames 12] [--seed 0] [--repeat 3]
 
-Prints the load and augmentation times per pair (wall clock and CPU time of this process), pairs per
+Prints the load and augmentation times per pair (wall clock and CPU time of this process, each the
+fastest of ``--repeat`` rounds over all pairs, so another process's burst does not count), pairs per
 second, and the ratios, for the default steps (GT sampling + flip + rotation + scaling) with each placement
 (``azimuth``, ``original``), without and with occlusion-aware pasting; for each, the objects pasted a pair
 and the drop rate (drawn candidates not pasted: collisions, and with occlusion too few visible points).
@@ -22,22 +23,46 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import argparse  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import TypeVar  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from dft_data.augment import AugmentConfig, GTSampler, GTSampling, PairAugmentor  # noqa: E402
 from dft_data.augment.run import root_pairs  # noqa: E402
-from dft_data.flow.pairs import load_pair  # noqa: E402
+from dft_data.flow.pairs import FramePair, load_pair  # noqa: E402
 from dft_data.gtdb import build_gtdb  # noqa: E402
 from dft_data.kitti.root import TrackingRoot  # noqa: E402
 from dft_data.synth import SynthConfig, synthesize  # noqa: E402
+
+T = TypeVar("T")
+
+
+def best_of(rounds: int, run: Callable[[], list[T]]) -> tuple[tuple[float, float], list[T]]:
+    """Wall and CPU seconds per item of the fastest of ``rounds`` calls of ``run`` (by wall clock; each
+    returns the same items), and the items of the last call."""
+    best = (np.inf, np.inf)
+    items: list[T] = []
+    for _ in range(max(rounds, 1)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        items = run()
+        t, c = (time.perf_counter() - t0) / len(items), (time.process_time() - c0) / len(items)
+        best = min(best, (t, c))
+    return best, items
+
+
+def augment_all(aug: PairAugmentor, pairs: list[FramePair], seed: int) -> list[FramePair]:
+    """Every pair augmented with its own stream, as the batch runner does."""
+    return [aug.augment(p, np.random.default_rng([seed, k])) for k, p in enumerate(pairs)]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12, help="frames of the synthetic sequence")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds per timing; the fastest is reported")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = synthesize(Path(tmp) / "root", SynthConfig(n_seqs=1, n_frames=args.frames), seed=args.seed)
@@ -48,10 +73,7 @@ def main() -> None:
         tr = TrackingRoot(root)
         pairs = root_pairs(tr)
         load_pair(tr, *pairs[0])  # warm caches and numba
-        t0, c0 = time.perf_counter(), time.process_time()
-        loaded = [load_pair(tr, seq, f) for seq, f in pairs]
-        t_load = (time.perf_counter() - t0) / len(pairs)
-        c_load = (time.process_time() - c0) / len(pairs)
+        (t_load, c_load), loaded = best_of(args.repeat, lambda: [load_pair(tr, seq, f) for seq, f in pairs])
         n_points = np.mean([len(p.points1) for p in loaded])
         print(f"synthetic root: {len(pairs)} pairs, {n_points:.0f} points a scan; GT db {len(db)} objects")
         print(f"load_pair: {1e3 * t_load:.1f} ms a pair wall, {1e3 * c_load:.1f} ms CPU ({1 / t_load:.1f}/s)")
@@ -65,13 +87,8 @@ def main() -> None:
             cfg = AugmentConfig(steps=(gt, *AugmentConfig().steps[1:]))
             aug = PairAugmentor(cfg, db)
             aug.augment(loaded[0], np.random.default_rng(0))  # numba compile
-            t0, c0 = time.perf_counter(), time.process_time()
-            pasted = 0
-            for k, p in enumerate(loaded):
-                out = aug.augment(p, np.random.default_rng([args.seed, k]))
-                pasted += int(out.pasted1.sum()) if out.pasted1 is not None else 0
-            t_aug = (time.perf_counter() - t0) / len(loaded)
-            c_aug = (time.process_time() - c0) / len(loaded)
+            (t_aug, c_aug), outs = best_of(args.repeat, partial(augment_all, aug, loaded, args.seed))
+            pasted = sum(int(o.pasted1.sum()) for o in outs if o.pasted1 is not None)
             sampler = GTSampler(gt, db)
             drawn = sum(sum(sampler.wanted(p)) for p in loaded)
             target = 2.5 if occ else 2.0

@@ -34,8 +34,11 @@ def _map_xyz(src: NDArray[np.float32], a: NDArray[np.float64]) -> NDArray[np.flo
         out[i, 0] = a00 * x + a01 * y + a02 * z
         out[i, 1] = a10 * x + a11 * y + a12 * z
         out[i, 2] = a20 * x + a21 * y + a22 * z
-        for j in range(3, c):
-            out[i, j] = src[i, j]
+        if c == 4:  # a scan's x y z intensity: no inner loop, so the compiler vectorises this case
+            out[i, 3] = src[i, 3]
+        else:
+            for j in range(3, c):
+                out[i, j] = src[i, j]
     return out
 
 

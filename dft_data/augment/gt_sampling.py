@@ -22,46 +22,74 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.augment.config import GTSampling
-from dft_data.augment.occlusion import occlusion_masks, range_cells
+from dft_data.augment.occlusion import near_cells, occlusion_masks, range_cells
 from dft_data.flow.pairs import FramePair
 from dft_data.geometry import (
     SE3,
     bev_intersection,
     box_poses,
-    points_in_boxes,
     rot_z,
     transform_boxes,
     wrap_angle,
 )
-from dft_data.geometry.bev_grid import grid_lookup, rect_grid
+from dft_data.geometry.rect_bins import points_in_boxes_binned, rect_bins
 from dft_data.gtdb.database import BOX_COLUMNS, GTDatabase
 
 
 @numba.njit(cache=True)
 def _ground_z_kernel(
-    xyz: NDArray[np.float64],
+    pts: NDArray[np.floating],
     centres: NDArray[np.float64],
     radii: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    members: NDArray[np.int64],
     q: float,
     min_points: int,
 ) -> NDArray[np.float64]:
     k = centres.shape[0]
-    n = xyz.shape[0]
     out = np.full(k, np.nan)
-    buf = np.empty(n)
+    buf = np.empty(int(np.max(starts[1:] - starts[:-1])) if k else 0)
     for j in range(k):
         cx, cy, r2 = centres[j, 0], centres[j, 1], radii[j] * radii[j]
         c = 0
-        for i in range(n):
-            dx = xyz[i, 0] - cx
-            dy = xyz[i, 1] - cy
+        for m in range(starts[j], starts[j + 1]):
+            i = members[m]
+            dx = float(pts[i, 0]) - cx
+            dy = float(pts[i, 1]) - cy
             if dx * dx + dy * dy <= r2:
-                buf[c] = xyz[i, 2]
+                buf[c] = pts[i, 2]
                 c += 1
         if c >= min_points and c > 0:
             s = np.sort(buf[:c])
             out[j] = s[int(q * (c - 1))]
     return out
+
+
+Bins = tuple[NDArray[np.int64], NDArray[np.int64]]
+"""Per object, a superset of the points near it: ``members[starts[j]:starts[j + 1]]`` (``starts``,
+``members``), as :func:`dft_data.geometry.rect_bins.rect_bins` gives."""
+
+
+def disk_bins(
+    points: NDArray[np.floating],
+    centres: NDArray[np.floating],
+    radii: NDArray[np.floating],
+    cell: float = 1.0,
+) -> Bins:
+    """For K disks (``centres`` (K, 2), ``radii`` (K,)), the points (N, >=2) of the BEV grid cells
+    (``cell`` m) their bounding squares touch: a superset of the points within each disk."""
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1, 1)
+    return rect_bins(points, c - r, c + r, cell)
+
+
+def take_bins(bins: Bins, rows: NDArray[np.int64]) -> Bins:
+    """The bins of the objects ``rows`` (A,), in that order."""
+    starts, members = bins
+    counts = starts[rows + 1] - starts[rows]
+    new_starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    offset = np.repeat(starts[rows] - new_starts[:-1], counts)
+    return new_starts, members[offset + np.arange(int(new_starts[-1]))]
 
 
 def near_mask(
@@ -70,30 +98,22 @@ def near_mask(
     radii: NDArray[np.floating],
     cell: float = 2.0,
 ) -> NDArray[np.bool_]:
-    """Points (N, >=3) whose BEV grid cell (``cell`` m) meets the bounding square of a disk (``centres``
-    (K, 2), ``radii`` (K,)): a superset of the points within any disk, to skip far points cheaply."""
-    pts = np.asarray(points)
-    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
-    r = np.asarray(radii, dtype=np.float64).reshape(-1)
-    if len(c) == 0:
-        return np.zeros(len(pts), dtype=bool)
-    grid, x0, y0 = rect_grid(c - r[:, None], c + r[:, None], cell)
-    return grid_lookup(pts, grid, x0, y0, float(cell))
+    """Points (N, >=3) in some disk's :func:`disk_bins` (a superset of the points within any disk,
+    ``centres`` (K, 2), ``radii`` (K,)), as a mask (N,)."""
+    mask = np.zeros(len(points), dtype=bool)
+    mask[disk_bins(points, centres, radii, cell)[1]] = True
+    return mask
 
 
 def box_index(
-    points: NDArray[np.floating], boxes: NDArray[np.float64], near: NDArray[np.bool_] | None = None
+    points: NDArray[np.floating], boxes: NDArray[np.float64], bins: Bins | None = None
 ) -> NDArray[np.int32]:
-    """:func:`dft_data.geometry.points_in_boxes` of points (N, >=3) in boxes (A, 7), run only on the
-    points near a box (:func:`near_mask`, or ``near`` (N,) when given: any superset of the points within
-    the boxes' bounding circles)."""
-    idx = np.full(len(points), -1, dtype=np.int32)
-    if len(boxes) == 0:
-        return idx
-    if near is None:
-        near = near_mask(points, boxes[:, :2], 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 1e-6)
-    idx[near] = points_in_boxes(np.asarray(points)[near], boxes)
-    return idx
+    """:func:`dft_data.geometry.points_in_boxes` of points (N, >=3) in boxes (A, 7), each box tested on
+    its ``bins`` alone (a superset of the points within its bounding circle; by default the
+    :func:`disk_bins` of those circles)."""
+    if bins is None:
+        bins = disk_bins(points, boxes[:, :2], 0.5 * np.hypot(boxes[:, 3], boxes[:, 4]) + 1e-6)
+    return points_in_boxes_binned(points, boxes, *bins)
 
 
 def ground_heights(
@@ -102,20 +122,21 @@ def ground_heights(
     radii: NDArray[np.floating],
     percentile: float = 10.0,
     min_points: int = 20,
-    near: NDArray[np.bool_] | None = None,
+    bins: Bins | None = None,
 ) -> NDArray[np.float64]:
     """Ground height (K,) under K places: the ``percentile`` (lower rank) of z of the points (N, >=3)
     within ``radii`` (K,) of ``centres`` (K, 2) in BEV; NaN where fewer than ``min_points`` points.
-    ``near`` (N,): any superset of the points within the disks (e.g. their :func:`near_mask`)."""
+    ``bins``: per disk a superset of the points within it (by default its :func:`disk_bins`)."""
     pts = np.asarray(points)
     c = np.ascontiguousarray(np.asarray(centres, dtype=np.float64).reshape(-1, 2))
     r = np.ascontiguousarray(np.asarray(radii, dtype=np.float64).reshape(-1))
     if len(c) == 0:
         return np.zeros(0)
-    if near is None:
-        near = near_mask(pts, c, r)
-    xyz = np.ascontiguousarray(pts[near, :3], dtype=np.float64)
-    return _ground_z_kernel(xyz, c, r, float(percentile) / 100.0, int(min_points))
+    if bins is None:
+        bins = disk_bins(pts, c, r)
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
+    return _ground_z_kernel(pts, c, r, *bins, float(percentile) / 100.0, int(min_points))
 
 
 def accept_sampled(
@@ -169,16 +190,32 @@ def _transform_local(
     return out
 
 
+@numba.njit(cache=True)
+def _compact_rows(base: NDArray[Any], keep: NDArray[np.bool_], out: NDArray[Any]) -> None:
+    """``out[:count(keep)] = base[keep]`` for rows (N, C); one, three and four columns (flags and ids,
+    flow, scans) are copied without an inner loop."""
+    c = base.shape[1]
+    k = 0
+    for i in range(base.shape[0]):
+        if keep[i]:
+            if c == 4:
+                out[k, 0], out[k, 1], out[k, 2], out[k, 3] = base[i, 0], base[i, 1], base[i, 2], base[i, 3]
+            elif c == 3:
+                out[k, 0], out[k, 1], out[k, 2] = base[i, 0], base[i, 1], base[i, 2]
+            elif c == 1:
+                out[k, 0] = base[i, 0]
+            else:
+                for j in range(c):
+                    out[k, j] = base[i, j]
+            k += 1
+
+
 def _keep_append(base: NDArray[Any], keep: NDArray[np.bool_], new: NDArray[Any]) -> NDArray[Any]:
-    """``concatenate([base[keep], new])`` in one allocation."""
+    """``concatenate([base[keep], new])`` (base (N, ...), keep (N,)) in one allocation."""
     n = int(np.count_nonzero(keep))
     out = np.empty((n + len(new), *base.shape[1:]), dtype=base.dtype)
-    if base.ndim == 2 and base.flags.c_contiguous:
-        # Each row as one void scalar: a 1-D boolean index copies rows faster than a 2-D compress.
-        row = np.dtype((np.void, base.dtype.itemsize * base.shape[1]))
-        out.view(row).reshape(-1)[:n] = base.view(row).reshape(-1)[keep]
-    else:
-        np.compress(keep, base, axis=0, out=out[:n])
+    width = int(np.prod(base.shape[1:], dtype=np.int64))
+    _compact_rows(base.reshape(len(base), width), keep, out.reshape(len(out), width))
     out[n:] = new
     return out
 
@@ -190,9 +227,17 @@ def _alive(sel: NDArray[np.int64], n: int) -> NDArray[np.bool_]:
     return alive
 
 
+@numba.njit(cache=True)
+def _outside_kernel(idx: NDArray[np.int32], alive: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    out = np.empty(idx.shape[0], dtype=np.bool_)
+    for i in range(idx.shape[0]):
+        out[i] = not alive[idx[i]]
+    return out
+
+
 def _outside(idx: NDArray[np.int32], sel: NDArray[np.int64], n: int) -> NDArray[np.bool_]:
     """Points whose box index ``idx`` (N,) (into n boxes, -1 none) is not one of the boxes ``sel``."""
-    return ~_alive(sel, n)[idx]
+    return _outside_kernel(idx, _alive(sel, n))
 
 
 def _boxes_at_t(b1: NDArray[np.float64], motion: NDArray[np.float64], ego: SE3) -> NDArray[np.float64]:
@@ -236,11 +281,12 @@ class _Placed:
 
 @dataclass(frozen=True)
 class _Occlusion:
-    """Occlusion of the final selection: frame t-1's :func:`occlusion_masks` (scene (N1,), placed points
-    (P1,)) and the :func:`range_cells` of frame t's scan (near the placed points only) and placed points."""
+    """Occlusion of the final selection: frame t-1's visibility masks (scene (N1,), placed points (P1,)),
+    and frame t's :func:`near_cells` of the scan near the placed points and :func:`range_cells` of the
+    placed points."""
 
     masks1: tuple[NDArray[np.bool_], NDArray[np.bool_]]
-    scene2: tuple[NDArray[np.int64], NDArray[np.float64]]
+    scene2: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]
     pasted2: tuple[NDArray[np.int64], NDArray[np.float64]]
 
 
@@ -338,7 +384,7 @@ class GTSampler:
         ego = pair.lidar_t_SE3_lidar_tm1 or SE3.identity()
         b2 = _boxes_at_t(b1, cand.motion, ego)
         kept = accept_sampled(b1, b2, pair.boxes1, pair.boxes2, cand.groups)
-        near1 = None
+        bins1 = None
         if cfg.ground and len(kept):
             # Ground only changes heights (BEV footprints at t-1 stay); the check runs again on the kept
             # boxes because the ego motion's pitch and roll carry height into frame t's BEV.
@@ -346,45 +392,53 @@ class GTSampler:
             half = 0.5 * np.hypot(bk[:, 3], bk[:, 4])
             radii = half + cfg.ground_margin_m
             # One broad phase for the ground disks and the boxes finally kept at t-1 (a subset of these).
-            near1 = near_mask(pair.points1, bk[:, :2], np.maximum(radii, half + 1e-6))
+            bins1 = disk_bins(pair.points1, bk[:, :2], np.maximum(radii, half + 1e-6))
             g = ground_heights(
-                pair.points1, bk[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points, near1
+                pair.points1, bk[:, :2], radii, cfg.ground_percentile, cfg.ground_min_points, bins1
             )
             found = np.isfinite(g)
             bk[found, 2] = g[found] + 0.5 * bk[found, 5]
             b1[kept] = bk
             b2[kept] = _boxes_at_t(bk, cand.motion[kept], ego)
-            kept = kept[accept_sampled(b1[kept], b2[kept], pair.boxes1, pair.boxes2, cand.groups[kept])]
+            again = accept_sampled(b1[kept], b2[kept], pair.boxes1, pair.boxes2, cand.groups[kept])
+            kept, bins1 = kept[again], take_bins(bins1, again)
         if len(kept) == 0:
             return pair
         # Pasted boxes do not overlap, so a point lies in at most one: the box index of every scene point
         # once, and the points outside any subset of the boxes from it.
-        idx1 = box_index(pair.points1, b1[kept], near1)
+        idx1 = box_index(pair.points1, b1[kept], bins1)
         idx2 = box_index(pair.points2, b2[kept])
         placed = self._place(cand, b1[kept], b2[kept], kept)
         sel = np.arange(len(kept))
         occl = None
         if cfg.occlusion:
             az, el, tol = cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m
-            scene1 = range_cells(pair.points1, az, el, near=placed.p1)
+            # Only the scene points near the pasted ones in the range image take part.
             pasted1 = range_cells(placed.p1, az, el)
+            near, keys, ranges = near_cells(pair.points1, az, el, placed.p1, pasted1[0])
+            box_near = idx1[near]
             # Objects left with fewer than min_points visible points at t-1 are not pasted. Dropping one
             # gives back the scene points its box removed, which may hide another: repeat until stable.
             while len(sel):
-                outside = _outside(idx1, sel, len(kept))
-                mine = _alive(sel, len(kept))[placed.own1]
-                masks1 = occlusion_masks(scene1, outside, pasted1, placed.own1, mine, az, el, tol)
-                visible = np.bincount(placed.own1[masks1[1]], minlength=len(kept))[sel]
+                alive = _alive(sel, len(kept))
+                masks = occlusion_masks(
+                    (keys, ranges), ~alive[box_near], pasted1, placed.own1, alive[placed.own1], az, el, tol
+                )
+                visible = np.bincount(placed.own1[masks[1]], minlength=len(kept))[sel]
                 enough = visible >= max(cfg.min_points, 1)
                 if enough.all():
                     break
                 sel = sel[enough]
             if len(sel) == 0:
                 return pair
-            occl = _Occlusion(
-                masks1, range_cells(pair.points2, az, el, near=placed.p2), range_cells(placed.p2, az, el)
-            )
-        keep1, keep2 = _outside(idx1, sel, len(kept)), _outside(idx2, sel, len(kept))
+            keep1 = _outside(idx1, sel, len(kept))
+            keep1[near] = masks[0]
+            pasted2 = range_cells(placed.p2, az, el)
+            scene2 = near_cells(pair.points2, az, el, placed.p2, pasted2[0])
+            occl = _Occlusion((keep1, masks[1]), scene2, pasted2)
+        else:
+            keep1 = _outside(idx1, sel, len(kept))
+        keep2 = _outside(idx2, sel, len(kept))
         return self._paste(pair, cand, b1, b2, kept, sel, placed, keep1, keep2, occl)
 
     def _place(
@@ -436,7 +490,11 @@ class GTSampler:
         if occl is not None:
             args = (cfg.range_az_deg, cfg.range_el_deg, cfg.occlusion_tolerance_m)
             keep1, vis1 = occl.masks1
-            keep2, vis2 = occlusion_masks(occl.scene2, keep2, occl.pasted2, placed.own2, vis2, *args)
+            near, keys, ranges = occl.scene2
+            keep_near, vis2 = occlusion_masks(
+                (keys, ranges), keep2[near], occl.pasted2, placed.own2, vis2, *args
+            )
+            keep2[near] = keep_near
         p1, p2 = placed.p1, placed.p2
         kept = kept[sel]
         b1, b2 = b1[kept], b2[kept]

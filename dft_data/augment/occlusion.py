@@ -6,9 +6,9 @@ by more than ``tolerance``; a scene point is hidden when a visible pasted point 
 more than ``tolerance``. Scene points never hide each other (the scan is already consistent).
 
 Only the cells that hold a pasted point matter, so a scan's cells can be computed for the points in the
-directions of the pasted points alone (``range_cells(..., near=pasted)``): a coarse table over cheap
-monotonic stand-ins for azimuth (the "diamond angle", one division) and elevation (the slope z / rho)
-picks them before the exact ``atan2`` cell of each.
+directions of the pasted points alone (:func:`near_cells`): a coarse table over cheap monotonic
+stand-ins for azimuth (the "diamond angle", one division) and elevation (the slope z / rho) picks them
+before the exact ``atan2`` cell of each, and the occlusion test then runs on those points only.
 """
 
 from __future__ import annotations
@@ -58,80 +58,150 @@ def _el_bin(slope: float) -> int:
 
 
 @numba.njit(cache=True)
-def _dilate_rows(src: NDArray[np.bool_], pad: int, wrap: bool) -> NDArray[np.bool_]:
-    """Each row of ``src`` (R, C) dilated by ``pad`` cells either way (cyclically when ``wrap``)."""
-    rows, cols = src.shape
-    out = np.zeros((rows, cols), dtype=np.bool_)
-    for r in range(rows):
-        last = -(10 * cols)  # the nearest True at or before c (one lap back when wrapping)
-        if wrap:
-            for c in range(cols):
-                if src[r, c]:
-                    last = c - cols
-        for c in range(cols):
-            if src[r, c]:
-                last = c
-            out[r, c] = c - last <= pad
-        nxt = 10 * cols
-        if wrap:
-            for c in range(cols - 1, -1, -1):
-                if src[r, c]:
-                    nxt = c + cols
-        for c in range(cols - 1, -1, -1):
-            if src[r, c]:
-                nxt = c
-            if nxt - c <= pad:
-                out[r, c] = True
-    return out
-
-
-@numba.njit(cache=True)
 def _sector_kernel(xyz: NDArray[np.floating], az_pad: int, el_pad: int) -> NDArray[np.bool_]:
     """The sector table (_AZ_BINS, _EL_BINS) of the bins within ``az_pad`` / ``el_pad`` bins of a bin
-    holding a point of ``xyz`` (P, >=3); azimuth wraps, elevation does not."""
+    holding a point of ``xyz`` (P, >=3); azimuth wraps, elevation does not. Each distinct seed bin stamps
+    its rectangle once."""
     seeds = np.zeros((_AZ_BINS, _EL_BINS), dtype=np.bool_)
+    table = np.zeros((_AZ_BINS, _EL_BINS), dtype=np.bool_)
+    n_az = min(2 * az_pad + 1, _AZ_BINS)
     for i in range(xyz.shape[0]):
         x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
-        rho = np.sqrt(x * x + y * y)
-        seeds[_az_bin(x, y), _el_bin(_slope(z, rho))] = True
-    by_el = _dilate_rows(seeds, el_pad, False)
-    return np.ascontiguousarray(_dilate_rows(np.ascontiguousarray(by_el.T), az_pad, True).T)
+        a = _az_bin(x, y)
+        e = _el_bin(_slope(z, np.sqrt(x * x + y * y)))
+        if seeds[a, e]:
+            continue
+        seeds[a, e] = True
+        lo, hi = max(e - el_pad, 0), min(e + el_pad, _EL_BINS - 1)
+        for da in range(n_az):
+            row = (a - az_pad + da) % _AZ_BINS
+            for ee in range(lo, hi + 1):
+                table[row, ee] = True
+    return table
+
+
+@numba.njit(cache=True, inline="always")
+def _col(x: float, y: float, az_step: float) -> int:
+    """Range-image column (azimuth cell) of the point (x, y, .)."""
+    return int(np.floor((np.arctan2(y, x) + np.pi) / az_step))
+
+
+@numba.njit(cache=True, inline="always")
+def _row(z: float, rho: float, el_step: float) -> int:
+    """Range-image row (elevation cell) of a point at height ``z`` and BEV distance ``rho``."""
+    return int(np.floor((np.arctan2(z, rho) + np.pi / 2) / el_step))
 
 
 @numba.njit(cache=True)
 def _cells_kernel(
+    xyz: NDArray[np.floating], az_step: float, el_step: float, n_el: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    n = xyz.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    rng = np.empty(n)
+    for i in range(n):
+        x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
+        rho = np.sqrt(x * x + y * y)
+        keys[i] = _col(x, y, az_step) * n_el + _row(z, rho, el_step)
+        rng[i] = np.sqrt(rho * rho + z * z)
+    return keys, rng
+
+
+@numba.njit(cache=True)
+def _column_slopes(
+    keys: NDArray[np.int64], n_az: int, n_el: int, el_step: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per range-image column (n_az,), slopes z / rho bounding the rows of the cells ``keys`` in it with
+    a row to spare either way (an empty interval, lo > hi, for columns without one)."""
+    lo_row = np.full(n_az, n_el + 1, dtype=np.int64)
+    hi_row = np.full(n_az, -2, dtype=np.int64)
+    for k in keys:
+        c, r = k // n_el, k % n_el
+        lo_row[c] = min(lo_row[c], r)
+        hi_row[c] = max(hi_row[c], r)
+    lo = np.full(n_az, np.inf)
+    hi = np.full(n_az, -np.inf)
+    for c in range(n_az):
+        if hi_row[c] < 0:
+            continue
+        a_lo = (lo_row[c] - 1) * el_step - np.pi / 2
+        a_hi = (hi_row[c] + 2) * el_step - np.pi / 2
+        lo[c] = np.tan(a_lo) if a_lo > -np.pi / 2 else -np.inf
+        hi[c] = np.tan(a_hi) if a_hi < np.pi / 2 else np.inf
+    return lo, hi
+
+
+@numba.njit(cache=True)
+def _near_cells_kernel(
     xyz: NDArray[np.floating],
     az_step: float,
     el_step: float,
     n_el: int,
     table: NDArray[np.bool_],
-    all_points: bool,
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    slope_lo: NDArray[np.float64],
+    slope_hi: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
     n = xyz.shape[0]
-    keys = np.full(n, -1, dtype=np.int64)
-    rng = np.full(n, np.inf)
+    idx = np.empty(n, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
+    rng = np.empty(n)
     any_el = np.zeros(table.shape[0], dtype=np.bool_)  # azimuth bins with any marked elevation
     for a in range(table.shape[0]):
         for e in range(table.shape[1]):
             if table[a, e]:
                 any_el[a] = True
                 break
+    m = 0
     for i in range(n):
         x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
-        if not all_points:
-            a = _az_bin(x, y)
-            if not any_el[a]:
-                continue
-            rho = np.sqrt(x * x + y * y)
-            if not table[a, _el_bin(_slope(z, rho))]:
-                continue
-        else:
-            rho = np.sqrt(x * x + y * y)
-        col = int(np.floor((np.arctan2(y, x) + np.pi) / az_step))
-        row = int(np.floor((np.arctan2(z, rho) + np.pi / 2) / el_step))
-        keys[i] = col * n_el + row
-        rng[i] = np.sqrt(rho * rho + z * z)
-    return keys, rng
+        a = _az_bin(x, y)
+        if not any_el[a]:
+            continue
+        rho = np.sqrt(x * x + y * y)
+        s = _slope(z, rho)
+        if not table[a, _el_bin(s)]:
+            continue
+        # The exact column, then the slope against the rows of that column's near cells.
+        col = _col(x, y, az_step)
+        if not slope_lo[col] <= s <= slope_hi[col]:
+            continue
+        idx[m] = i
+        keys[m] = col * n_el + _row(z, rho, el_step)
+        rng[m] = np.sqrt(rho * rho + z * z)
+        m += 1
+    return idx[:m], keys[:m], rng[:m]
+
+
+def _n_el(el_deg: float) -> int:
+    return int(np.ceil(180.0 / el_deg)) + 1
+
+
+def _n_az(az_deg: float) -> int:
+    return int(np.ceil(360.0 / az_deg)) + 1
+
+
+def near_cells(
+    xyz: NDArray[np.floating],
+    az_deg: float,
+    el_deg: float,
+    near: NDArray[np.floating],
+    near_keys: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """The points of ``xyz`` (N, >=3) in a range-image column of a ``near`` point (P, >=3) and within
+    about a row of that column's near cells (every point that shares a cell with one is among them), as
+    ascending indices (M,) into ``xyz``, with their :func:`range_cells` keys (M,) and ranges (M,).
+    ``near_keys`` (P,): the near points' :func:`range_cells` keys, when already known."""
+    az, el = float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg))
+    near = np.asarray(near)
+    if near_keys is None:
+        near_keys = range_cells(near, az_deg, el_deg)[0]
+    # The sector table skips most points before any atan2. Bins to cover 2 cells on either side: the
+    # diamond angle grows at most 1 per radian, the slope at most 2 per radian where it is not clipped.
+    az_pad = int(np.ceil(2.0 * az * _AZ_BINS / 4.0)) + 1
+    el_pad = int(np.ceil(2.0 * el * 2.0 * _EL_BINS / (2.0 * _SLOPE_MAX))) + 1
+    table = _sector_kernel(near, az_pad, el_pad)
+    lo, hi = _column_slopes(np.asarray(near_keys, dtype=np.int64), _n_az(az_deg), _n_el(el_deg), el)
+    return _near_cells_kernel(np.asarray(xyz), az, el, _n_el(el_deg), table, lo, hi)
 
 
 def range_cells(
@@ -139,25 +209,22 @@ def range_cells(
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Range-image cell keys (N,) and ranges (N,) of points (N, >=3) seen from the origin.
 
-    With ``near`` (P, >=3): only the points within about two cells of azimuth and of elevation of a
-    ``near`` point get theirs (every point that can share a cell with one does); the others get key -1
-    and range inf.
+    With ``near`` (P, >=3): only the points :func:`near_cells` picks get theirs (among them every point
+    that shares a cell with a ``near`` one); the others get key -1 and range inf.
     """
     pts = np.asarray(xyz)
-    n_el = int(np.ceil(180.0 / el_deg)) + 1
-    az, el = float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg))
     if near is None:
-        return _cells_kernel(pts, az, el, n_el, np.zeros((1, 1), dtype=bool), True)
-    # Bins to cover 2 cells on either side: the diamond angle grows at most 1 per radian, the slope at
-    # most 2 per radian where it is not clipped (|slope| <= 1).
-    az_pad = int(np.ceil(2.0 * az * _AZ_BINS / 4.0)) + 1
-    el_pad = int(np.ceil(2.0 * el * 2.0 * _EL_BINS / (2.0 * _SLOPE_MAX))) + 1
-    table = _sector_kernel(np.asarray(near), az_pad, el_pad)
-    return _cells_kernel(pts, az, el, n_el, table, False)
+        return _cells_kernel(pts, float(np.deg2rad(az_deg)), float(np.deg2rad(el_deg)), _n_el(el_deg))
+    idx, k, r = near_cells(pts, az_deg, el_deg, near)
+    keys = np.full(len(pts), -1, dtype=np.int64)
+    rng = np.full(len(pts), np.inf)
+    keys[idx] = k
+    rng[idx] = r
+    return keys, rng
 
 
 def _n_cells(az_deg: float, el_deg: float) -> int:
-    return (int(np.ceil(360.0 / az_deg)) + 1) * (int(np.ceil(180.0 / el_deg)) + 1)
+    return _n_az(az_deg) * _n_el(el_deg)
 
 
 _SCRATCH = threading.local()
@@ -258,7 +325,9 @@ def occlusion_masks(
     tolerance: float = 0.2,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """:func:`occlusion_keep` from :func:`range_cells` (computed with these ``az_deg`` / ``el_deg``) of
-    the scene (N,) (key -1: in no cell of a pasted point) and of the pasted points (P,), for the scene
+    the scene (N,) (key -1: in no cell of a pasted point; or the keys and ranges of the scene points
+    :func:`near_cells` picks, any subset that holds every scene point in a pasted point's cell) and of
+    the pasted points (P,), for the scene
     points flagged ``scene_active`` (N,) and the pasted points flagged ``pasted_active`` (P,) (all when
     None); inactive points play no part and come back False."""
     ks, rs = scene_cells
@@ -290,7 +359,11 @@ def occlusion_keep(
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Visibility masks ``(keep_scene (N,), keep_pasted (P,))`` of scene points (N, >=3) and pasted
     points (P, >=3) owned by pasted objects ``pasted_owner`` (P,) (any distinct integers), sensor frame."""
-    cells = range_cells(scene_xyz, az_deg, el_deg, near=pasted_xyz)
     pasted = range_cells(pasted_xyz, az_deg, el_deg)
-    active = np.ones(len(scene_xyz), dtype=bool)
-    return occlusion_masks(cells, active, pasted, pasted_owner, None, az_deg, el_deg, tolerance)
+    idx, keys, ranges = near_cells(scene_xyz, az_deg, el_deg, pasted_xyz, pasted[0])
+    keep_near, keep_p = occlusion_masks(
+        (keys, ranges), np.ones(len(idx), dtype=bool), pasted, pasted_owner, None, az_deg, el_deg, tolerance
+    )
+    keep_s = np.ones(len(scene_xyz), dtype=bool)
+    keep_s[idx] = keep_near
+    return keep_s, keep_p
