@@ -32,7 +32,7 @@ from dft_data.augment import (
     write_augmented,
 )
 from dft_data.augment.global_steps import flip_map, rotation_map, scaling_map
-from dft_data.augment.gt_sampling import box_index, near_mask
+from dft_data.augment.gt_sampling import box_index, disk_bins
 from dft_data.augment.io import KEYS
 from dft_data.augment.occlusion import range_cells
 from dft_data.errors import DftInputError
@@ -413,7 +413,9 @@ def test_prefilters_match_exact(seed: int, k: int) -> None:
     pts = rng.uniform(-30, 30, (3000, 3)).astype(np.float32)
     centres, radii = rng.uniform(-30, 30, (k, 2)), rng.uniform(0.1, 6, k)
     d = np.hypot(pts[:, None, 0] - centres[None, :, 0], pts[:, None, 1] - centres[None, :, 1])
-    assert near_mask(pts, centres, radii)[(d <= radii).any(axis=1)].all()
+    starts, members = disk_bins(pts, centres, radii)
+    for j in range(k):  # each disk's bin holds every point within the disk
+        assert set(np.flatnonzero(d[:, j] <= radii[j])) <= set(members[starts[j] : starts[j + 1]].tolist())
     boxes = np.column_stack(
         [centres, rng.uniform(-1, 1, k), rng.uniform(0.5, 6, (k, 3)), rng.uniform(-3, 3, k)]
     )

@@ -92,19 +92,6 @@ def take_bins(bins: Bins, rows: NDArray[np.int64]) -> Bins:
     return new_starts, members[offset + np.arange(int(new_starts[-1]))]
 
 
-def near_mask(
-    points: NDArray[np.floating],
-    centres: NDArray[np.floating],
-    radii: NDArray[np.floating],
-    cell: float = 2.0,
-) -> NDArray[np.bool_]:
-    """Points (N, >=3) in some disk's :func:`disk_bins` (a superset of the points within any disk,
-    ``centres`` (K, 2), ``radii`` (K,)), as a mask (N,)."""
-    mask = np.zeros(len(points), dtype=bool)
-    mask[disk_bins(points, centres, radii, cell)[1]] = True
-    return mask
-
-
 def box_index(
     points: NDArray[np.floating], boxes: NDArray[np.float64], bins: Bins | None = None
 ) -> NDArray[np.int32]:
