@@ -33,11 +33,13 @@ from dft_bench.detections.fit import (
     memory_of,
     mixture_cdf,
     quality_bin,
+    range_weights,
+    row_quantiles,
     scale_of,
     tail_persistence,
 )
 from dft_bench.detections.model import QUANTILE_LEVELS, AnchorOffset, DetectChain, DetectorModel
-from dft_bench.detections.simulator import Latent, _apply_errors
+from dft_bench.detections.simulator import Latent, _apply_errors, _Out, _simulate_track
 from dft_data.errors import DftInputError
 from dft_data.kitti import (
     TrackingRoot,
@@ -452,6 +454,86 @@ def test_two_faces_and_quality_bins_known_answers() -> None:
     got = quality_bin(np.array([0, 2, 2, 3]), np.array([0, 1, 1, 0]), np.array([0, 0, 1, 0]),
                       np.array([False, True, False, True]))
     assert got.tolist() == [0, 12 + 2 + 1, 12 + 4, 18 + 1]
+
+
+def test_range_interpolated_marginals_known_answers() -> None:
+    """Per-range-bin tables are mixed linearly between the bins' centres (5, 15, 25 m for edges 0, 10, 20;
+    the last bin as wide as the one before), held beyond the first and last centre; a row gets its quality
+    level's quantiles of the two nearest bins."""
+    lo, hi, w = range_weights(np.array([0.0, 5.0, 10.0, 12.5, 25.0, 40.0]), (0.0, 10.0, 20.0))
+    assert lo.tolist() == [0, 0, 0, 0, 2, 2] and hi.tolist() == [1, 1, 1, 1, 2, 2]
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.5, 0.75, 0.0, 0.0])
+    table = np.array([[[10.0 * b + v, 10.0 * b + v + 1.0]] for b in range(3) for v in range(6)])  # (18, 1, 2)
+    got = row_quantiles(table, np.array([3, 0, 5]), np.array([12.5, 2.0, 30.0]), (0.0, 10.0, 20.0))
+    np.testing.assert_allclose(got[:, 0], [[0.25 * 3 + 0.75 * 13, 0.25 * 4 + 0.75 * 14], [0, 1], [25, 26]])
+    # the bundled car tables: continuous across a bin edge, the bin's own quantiles at its centre
+    q = np.asarray(bundled_model().classes["Car"].errors.quantiles)
+    edges = bundled_model().classes["Car"].range_edges
+    near = row_quantiles(q, np.array([0, 0]), np.array([20.0 - 1e-6, 20.0 + 1e-6]), edges)
+    np.testing.assert_allclose(near[0], near[1], atol=1e-5)
+    assert np.abs(q[6] - q[12]).max() > 0.01
+    np.testing.assert_allclose(row_quantiles(q, np.array([1]), np.array([25.0]), edges)[0], q[12 + 1])
+
+
+def test_latent_components_keep_their_own_memory_and_the_frame_correlation() -> None:
+    """Correlated innovations (:mod:`dft_bench.detections.latent`): every component is a unit normal with
+    the lag-k correlation of its own memory, however different the memories, and the components of one frame
+    have the wanted correlation, from the first frame on; equal memories need no correction (R = C), and one
+    innovation drives two AR(1) processes to the correlation sqrt((1 - a^2)(1 - b^2)) / (1 - a b)."""
+    from dft_bench.detections.latent import Latent, _ar_coupling, innovation_correlation
+
+    k = np.sqrt(0.19)
+    np.testing.assert_allclose(_ar_coupling(np.array([0.0, 0.9])), [[1.0, k], [k, 1.0]])
+    c = np.array([[1.0, 0.5, -0.3], [0.5, 1.0, 0.2], [-0.3, 0.2, 1.0]])
+    same = np.tile([0.5, 0.9, 0.2], (3, 1))
+    np.testing.assert_allclose(innovation_correlation(c, same), c, atol=1e-9)
+    memory = np.array([[0.8, 0.98, 0.3], [0.2, 0.9, 0.1], [0.5, 0.9, 0.0]])
+    rng = np.random.default_rng(5)
+    n = 60000
+    lat = Latent(memory, rng.standard_normal((2, n, 3)), innovation_correlation(c, memory))
+    z = [lat.value.copy()]
+    for _ in range(5):
+        lat.step(rng.standard_normal((2, n, 3)))
+        z.append(lat.value.copy())
+    for t in (0, 5):
+        np.testing.assert_allclose(np.corrcoef(z[t].T), c, atol=0.02)
+        np.testing.assert_allclose(z[t].std(axis=0), 1.0, atol=0.02)
+    for k in (1, 5):
+        want = memory[:, 0] * memory[:, 1] ** k + (1 - memory[:, 0]) * memory[:, 2] ** k
+        got = [np.corrcoef(z[0][:, j], z[k][:, j])[0, 1] for j in range(3)]
+        np.testing.assert_allclose(got, want, atol=0.015)
+    # a slow and a memoryless component share only the fast part: C / h is no correlation matrix and the
+    # nearest positive definite one is taken; a purely slow and a purely fast one share nothing
+    m_far = np.array([[0.5, 0.99, 0.0], [0.0, 0.0, 0.0]])
+    m_apart = np.array([[1.0, 0.99, 0.0], [0.0, 0.0, 0.0]])
+    far = innovation_correlation(np.array([[1.0, 0.9], [0.9, 1.0]]), m_far)
+    assert np.all(np.linalg.eigvalsh(far) > 0) and np.allclose(np.diag(far), 1.0) and 0.9 < far[0, 1] < 1.0
+    apart = innovation_correlation(np.array([[1.0, 0.9], [0.9, 1.0]]), m_apart)
+    np.testing.assert_allclose(apart, np.eye(2))
+
+
+def test_simulated_errors_change_smoothly_across_range_bins() -> None:
+    """A car detected in every frame while it drives from 15 to 25 m, in a model whose across-the-ray error
+    is +1 m in the 10-20 m bin and -1 m in the 20-30 m bin (every other error 0, no flips): the drawn error
+    falls linearly, 1 - 2 (r - 15) / 10, instead of jumping at 20 m (real errors do not jump at a bin
+    edge)."""
+    cm = bundled_model().classes["Car"]
+    table = np.zeros(np.asarray(cm.errors.quantiles).shape)
+    table[6:12, 1] = 1.0
+    table[12:18, 1] = -1.0
+    errors = replace(cm.errors, quantiles=table.tolist(), flip_start=(0.0,) * 8, flip_stay=0.0)
+    cm = replace(cm, errors=errors)
+    r = np.arange(15.0, 25.01, 0.5)
+    size_yaw = np.tile([4.0, 1.8, 1.5, 0.0], (len(r), 1))
+    boxes = np.column_stack([r, np.zeros((len(r), 1)), np.full(len(r), -1.0), size_yaw])
+    cells = np.column_stack([bin_index(r, cm.range_edges), np.zeros((len(r), 2), dtype=np.int64)])
+    out = _Out()
+    _simulate_track(np.random.default_rng(0), cm, "Car", np.arange(len(r)), boxes, cells,
+                    lambda i, cont, age: 1.0, 0.0, out)
+    e, flip = box_errors(boxes, np.asarray(out.boxes))
+    assert not flip.any()
+    np.testing.assert_allclose(e[:, 1], 1.0 - 2.0 * (r - 15.0) / 10.0, atol=1e-6)
+    np.testing.assert_allclose(e[:, [0, 2, 3, 4, 5, 6]], 0.0, atol=1e-6)
 
 
 def test_detector_reach_bounds_the_chain_and_the_simulation(tmp_path: Path) -> None:

@@ -16,10 +16,13 @@ quantile, smoothed:
   over all classes (the farthest labelled box's when there is none); the chain is counted on the rows
   within it;
 - quantile tables of a bin with fewer than :data:`MIN_SAMPLES` samples use its range bin's pooled
-  quantiles (those, when too few as well, the class's); the copula's ``correlation`` is that of the
-  normal scores; ``scale_sigma`` and ``scale_memory`` (a grid) make the copula's mean pairwise correlation
-  of |z| and its tail persistence (P(|z| > 1.96 next frame | now)) those of the data, each candidate
-  measured on Monte Carlo draws from the fit's seeded generator;
+  quantiles (those, when too few as well, the class's); normal scores of errors go through the marginals
+  the simulation draws from (a row's quality level's quantiles interpolated in range,
+  :func:`row_quantiles`); the copula's ``correlation`` is that of the normal scores; ``scale_sigma``
+  and ``scale_memory`` (a grid) make the copula's mean pairwise correlation of |z| and its tail
+  persistence (P(|z| > 1.96 next frame | now)) those of the data, each candidate measured on Monte Carlo
+  draws (of the simulation's latent process, :mod:`dft_bench.detections.latent`) from the fit's seeded
+  generator;
 - a memory ``(w, rho_slow, rho_fast)`` is the least-squares fit (on a grid, weighted by pair counts) of
   ``w rho_slow^k + (1 - w) rho_fast^k`` to the correlations of the normal scores (through the fitted
   marginals) of a track's frames k apart, k in :data:`LAGS` (no memory with fewer than
@@ -52,6 +55,7 @@ from dft_bench.detections.chain import (
     conditional_logit,
     fit_chain_ml,
 )
+from dft_bench.detections.latent import Latent, innovation_correlation
 from dft_bench.detections.matching import (
     FP,
     GATES,
@@ -390,17 +394,18 @@ def scale_of(
     if len(z) < MIN_SAMPLES or len(pairs) < MIN_SAMPLES:
         return 0.0, [0.0, 0.0, 0.0]
     target = np.array([_abs_dependence(z), tail_persistence(z, pairs)])
-    chol = np.linalg.cholesky(corr)
-    c1 = memory[:, 0] * memory[:, 1] + (1 - memory[:, 0]) * memory[:, 2]
-    u0 = rng.standard_normal((n, len(c1)))
-    u1 = c1 * u0 + np.sqrt(1 - c1**2) * rng.standard_normal((n, len(c1)))
+    d = len(memory)
+    lat = Latent(memory, rng.standard_normal((2, n, d)), innovation_correlation(corr, memory))
+    u0 = lat.value
+    lat.step(rng.standard_normal((2, n, d)))
+    u1 = lat.value
     q0, e = rng.standard_normal((n, 1)), rng.standard_normal((n, 1))
     idx = np.arange(n)
     best, best_err = (0.0, [0.0, 0.0, 0.0]), np.inf
     for w in _SCALE_W:
         q1 = 0.99 * w * q0 + np.sqrt(1 - (0.99 * w) ** 2) * e
         for sigma in _SIGMAS:
-            zz = [ndtri(np.clip(mixture_cdf((u @ chol.T) * np.exp(sigma * q), float(sigma)), 1e-9, 1 - 1e-9))
+            zz = [ndtri(np.clip(mixture_cdf(u * np.exp(sigma * q), float(sigma)), 1e-9, 1 - 1e-9))
                   for u, q in ((u0, q0), (u1, q1))]
             got = np.array([_abs_dependence(zz[0]),
                             tail_persistence(np.vstack(zz), np.column_stack([idx, idx + n]))])
@@ -439,6 +444,40 @@ def quality_bin(
     return QUALITY_LEVELS * range_bin + 2 * q + np.asarray(faces, dtype=np.int64)
 
 
+def range_weights(
+    r: NDArray[np.float64], edges: Sequence[float]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Lower and upper range bins (N,) and the upper one's weight (N,) that interpolate per-range-bin tables
+    linearly in BEV range r (N,) (m) between the bins' centres (lower edges ``edges``; the last bin as wide as
+    the one before it), held at the first and the last centre."""
+    e = np.asarray(edges, dtype=np.float64)
+    width = np.diff(e)
+    width = np.r_[width, width[-1]] if len(width) else np.ones(1)
+    pos = np.interp(np.asarray(r, dtype=np.float64), e + 0.5 * width, np.arange(len(e), dtype=np.float64))
+    lo = np.floor(pos).astype(np.int64)
+    return lo, np.minimum(lo + 1, len(e) - 1), pos - lo
+
+
+def row_quantiles(
+    table: NDArray[np.float64], level: NDArray[np.int64], r: NDArray[np.float64], edges: Sequence[float]
+) -> NDArray[np.float64]:
+    """Quantiles (N, ..., Q) of rows at quality level ``level`` (N,) (:func:`quality_bin` modulo
+    QUALITY_LEVELS) and BEV range r (N,) (m) from a quality-bin table (QUALITY_LEVELS * n_range, ..., Q):
+    the level's quantiles of the two nearest range bins mixed by :func:`range_weights`, so a track's
+    marginal changes smoothly with its range instead of jumping at a bin edge."""
+    t = np.asarray(table, dtype=np.float64)
+    lo, hi, w = range_weights(r, edges)
+    lv = np.asarray(level, dtype=np.int64)
+    a, b = t[QUALITY_LEVELS * lo + lv], t[QUALITY_LEVELS * hi + lv]
+    w = w.reshape(-1, *([1] * (a.ndim - 1)))
+    return (1.0 - w) * a + w * b
+
+
+def _row_scores(x: NDArray[np.float64], quantiles: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Normal scores (N,) of values (N,), each through its own row's quantiles (N, Q)."""
+    return np.array([normal_scores(x[i : i + 1], quantiles[i])[0] for i in range(len(x))])
+
+
 def _marginal_scores(x: NDArray, bins: NDArray[np.int64], table: list[list[float]]) -> NDArray[np.float64]:
     z = np.zeros(len(x))
     for b, q in enumerate(table):
@@ -448,21 +487,26 @@ def _marginal_scores(x: NDArray, bins: NDArray[np.int64], table: list[list[float
 
 
 def _fit_errors(
-    gt: NDArray, det: NDArray, cell: NDArray, lagged: list[NDArray], n_range: int, rng: np.random.Generator
+    gt: NDArray, det: NDArray, cell: NDArray, lagged: list[NDArray], edges: Sequence[float],
+    rng: np.random.Generator,
 ) -> ErrorModel:
+    """The error model of true positives (labelled boxes gt (N, 7), detections det (N, 7), cells (N, 3));
+    the normal scores behind the copula and the memories go through the marginals the simulation draws
+    from, the quality bins' quantiles interpolated in range (:func:`row_quantiles`)."""
+    n_range = len(edges)
     e, flip = box_errors(gt, det)
     rbin = cell[:, 0]
     qbin = quality_bin(rbin, cell[:, 1], cell[:, 2], two_faces(gt))
     pairs = lagged[0]
-    quant, memory = [], []
+    memory = []
     tables = [
         _binned_quantiles(e[:, j], qbin, QUALITY_LEVELS * n_range, QUALITY_LEVELS) for j in range(e.shape[1])
     ]
-    z = np.column_stack([_marginal_scores(e[:, j], qbin, tables[j]) for j in range(e.shape[1])])
+    quant = [[tables[j][b] for j in range(e.shape[1])] for b in range(QUALITY_LEVELS * n_range)]
+    rows = row_quantiles(np.asarray(quant), qbin % QUALITY_LEVELS, np.hypot(gt[:, 0], gt[:, 1]), edges)
+    z = np.column_stack([_row_scores(e[:, j], rows[:, j]) for j in range(e.shape[1])])
     for j in range(e.shape[1]):
         memory.append(_memory(z[:, j], lagged))
-    for b in range(QUALITY_LEVELS * n_range):
-        quant.append([tables[j][b] for j in range(e.shape[1])])
     was = flip[pairs[:, 0]] if len(pairs) else np.zeros(0, dtype=bool)
     now = flip[pairs[:, 1]] if len(pairs) else np.zeros(0, dtype=bool)
     start_rate = []
@@ -694,7 +738,7 @@ def fit_class(
         cfg.range_edges,
         fit_chain(rows, n_range, cfg.points_edges, max_forward),
         _neighbour_chain(ms, cls),
-        _fit_errors(gt_hit, np.concatenate(dtb).reshape(-1, 7), rb, lagged, n_range, rng),
+        _fit_errors(gt_hit, np.concatenate(dtb).reshape(-1, 7), rb, lagged, cfg.range_edges, rng),
         _fit_scores(
             np.concatenate(dscore),
             quality_bin(rb[:, 0], rb[:, 1], rb[:, 2], two_faces(gt_hit)),

@@ -25,12 +25,16 @@ Per class (Car, Pedestrian, Cyclist):
   near face, the centre's error across the ray, dz, log size ratios l, w, h, and yaw without 180-degree flips
   (:data:`ERROR_COMPONENTS`), as quantiles per quality bin (``6 * range bin + 2 k + f``, k: 0 clear, 1
   occluded, 2 truncated; f: 1 when the sensor sees two faces of the box, its ray more than 15 degrees off both
-  box axes, else 0). They are joined by a Gaussian scale-mixture copula: latent normals with the
-  ``correlation`` of the normal scores, all multiplied by a common ``exp(scale_sigma q)`` (q a latent normal
-  with ``scale_memory``: a hard frame is off in every component), mapped to uniforms by the mixture's own CDF.
-  Each latent has a ``memory`` ``(w, rho_slow, rho_fast)``: the sum of a slow and a fast AR(1) process with
-  variances w and 1 - w, so its lag-k correlation is ``w rho_slow^k + (1 - w) rho_fast^k``. Heading flips are
-  a Markov chain (``flip_start`` [range], ``flip_stay``).
+  box axes, else 0); a row draws through its quality level's quantiles of the two nearest range bins, mixed
+  linearly in range between the bins' centres (:func:`dft_bench.detections.fit.row_quantiles`), so a track's
+  errors do not jump where it crosses a bin edge. They are joined by a Gaussian scale-mixture copula:
+  latent normals with the ``correlation`` of the normal scores, all multiplied by a common
+  ``exp(scale_sigma q)`` (q a latent normal with ``scale_memory``: a hard frame is off in every component),
+  mapped to uniforms by the mixture's own CDF. Each latent has a ``memory`` ``(w, rho_slow, rho_fast)``: the
+  sum of a slow and a fast AR(1) process with variances w and 1 - w, so its lag-k correlation is
+  ``w rho_slow^k + (1 - w) rho_fast^k``; the components' innovations are correlated so that each keeps its
+  own memory and one frame's components have ``correlation`` (:mod:`dft_bench.detections.latent`). Heading
+  flips are a Markov chain (``flip_start`` [range], ``flip_stay``).
 - ``score``: true-detection scores as quantiles per quality bin on the detector's own scale, with a memory.
 - ``fp``: false positives as short tracks: births per labelled object-frame by the object's type within
   ``anchor_radius`` of it (``birth_per_object``, ``birth_default`` for other types), free births per frame

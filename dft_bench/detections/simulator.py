@@ -3,10 +3,12 @@
 Each labelled track of a detected class runs the model's detected / missed chain over its frames within the
 detector's reach (with its own detectability; hidden tracks are never detected); a detected frame gets
 localisation errors around its labelled box (the scale-mixture copula through the quality bin's quantiles,
-each latent with its slow + fast memory), a heading flip (Markov) and a score on the detector's scale (copula,
-memory). Neighbour types (Van for Car, ...) run the neighbour chain and come out under the class's name. False
-positives are short tracks born beside labelled objects (following them) or free (on scan structure when the
-frame has a scan, else at a fitted range / azimuth), with fitted lifetime, size, jitter and score.
+interpolated in range between the range bins' centres so that an error does not jump where a track crosses
+a bin edge; each latent with its slow + fast memory, :mod:`dft_bench.detections.latent`), a heading flip
+(Markov) and a score on the detector's scale (copula, memory). Neighbour types (Van for Car, ...) run the
+neighbour chain and come out under the class's name. False positives are short tracks born beside labelled
+objects (following them) or free (on scan structure when the frame has a scan, else at a fitted range /
+azimuth), with fitted lifetime, size, jitter and score.
 
 Randomness: a generator per track, ``default_rng([seed, int(seq), 0 | 1, track_id])`` (class tracks |
 neighbour tracks), and per frame and class for false-positive births
@@ -32,14 +34,17 @@ from dft_bench.detections.chain import (
     hit_probability,
 )
 from dft_bench.detections.fit import (
+    QUALITY_LEVELS,
     bin_index,
     cells_of,
     mixture_cdf,
     points_in_rows,
     quality_bin,
     ray_extent,
+    row_quantiles,
     two_faces,
 )
+from dft_bench.detections.latent import Latent, innovation_correlation
 from dft_bench.detections.model import (
     QUANTILE_LEVELS,
     ClassModel,
@@ -65,24 +70,6 @@ STRUCTURE_CLEARANCE = 0.4
 def _from_latent(z: NDArray[np.float64] | float, quantiles: NDArray[np.float64]) -> NDArray[np.float64]:
     """Values of latent normals through the marginal given by quantiles at QUANTILE_LEVELS."""
     return np.interp(ndtr(z), _LEVELS, quantiles)
-
-
-class Latent:
-    """Latent standard normals (D,) with memories ``(w, rho_slow, rho_fast)`` (D, 3): the sum of a slow and a
-    fast AR(1) process (variances w, 1 - w), stepped once a frame; each step takes normals (2, D)."""
-
-    def __init__(self, memory: NDArray[np.float64], eps: NDArray[np.float64]) -> None:
-        m = np.atleast_2d(memory)
-        self.w, self.rs, self.rf = m[:, 0], m[:, 1], m[:, 2]
-        self.slow, self.fast = eps[0].copy(), eps[1].copy()
-
-    def step(self, eps: NDArray[np.float64]) -> None:
-        self.slow = self.rs * self.slow + np.sqrt(1 - self.rs**2) * eps[0]
-        self.fast = self.rf * self.fast + np.sqrt(1 - self.rf**2) * eps[1]
-
-    @property
-    def value(self) -> NDArray[np.float64]:
-        return np.sqrt(self.w) * self.slow + np.sqrt(1 - self.w) * self.fast
 
 
 class _Out:
@@ -139,8 +126,10 @@ def _simulate_track(
     sigma = cm.errors.scale_sigma
     rbin = cells[:, 0]
     qbin = quality_bin(cells[:, 0], cells[:, 1], cells[:, 2], two_faces(boxes))
-    chol = np.linalg.cholesky(np.asarray(cm.errors.correlation))
-    lat = Latent(memory, eps[0])
+    err_rows = row_quantiles(err_q, qbin % QUALITY_LEVELS, np.hypot(boxes[:, 0], boxes[:, 1]), cm.range_edges)
+    mix = np.eye(len(memory))
+    mix[:7, :7] = innovation_correlation(np.asarray(cm.errors.correlation), memory[:7])
+    lat = Latent(memory, eps[0], mix)
     det = flip = False
     age = 0
     for i in range(n):
@@ -148,9 +137,9 @@ def _simulate_track(
         if cont:
             lat.step(eps[i])
         elif i > 0:
-            lat = Latent(memory, eps[i])
+            lat = Latent(memory, eps[i], mix)
         z = lat.value
-        z[:7] = ndtri(np.clip(mixture_cdf(chol @ z[:7] * np.exp(sigma * z[8]), sigma), 1e-9, 1 - 1e-9))
+        z[:7] = ndtri(np.clip(mixture_cdf(z[:7] * np.exp(sigma * z[8]), sigma), 1e-9, 1 - 1e-9))
         if not cont:
             age = 0
         elif det:
@@ -161,7 +150,7 @@ def _simulate_track(
         flip_p = cm.errors.flip_stay if (cont and flip) else cm.errors.flip_start[rbin[i]]
         flip = bool(u[i, 1] < flip_p)
         if det:
-            e = np.array([_from_latent(z[j], err_q[qbin[i], j]) for j in range(7)])
+            e = np.array([_from_latent(z[j], err_rows[i, j]) for j in range(7)])
             out.add(
                 _apply_errors(boxes[i], e, flip),
                 float(_from_latent(z[7], score_q[qbin[i]])),
