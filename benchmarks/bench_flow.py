@@ -10,9 +10,12 @@ folder. The floor of a pair is reading both scans (fully, not just mapping them)
 same arrays; the labelling is the whole job (read the scan of t-1, label it, write the npz), timed pair by
 pair in the same run, interleaved, warm page cache. Target: labelling <= 3x the floor. The pairs/s runs
 label ``--copies`` hard-linked copies of the sequence (more pairs without more simulation).
---workers-scaling times the whole `run_flow` (planning, pool start, labelling, manifest) on >= ``--pairs``
-pairs (hard-linked copies of a 21-frame synthetic sequence) with 1 and 2 workers, alternating, and prints
-the medians, their ratio (target >= 1.6x) and the load average (the ratio needs two idle cores).
+--workers-scaling times the whole flow job (planning, pool start, labelling, manifest) on >= ``--pairs``
+pairs (hard-linked copies of a 21-frame synthetic sequence) with 1 worker, 2 worker threads (what `dft
+flow --workers 2` uses) and 2 spawned processes (the pool of commands whose units hold the GIL),
+alternating, and prints the medians, the ratios (target >= 1.6x), the CPU seconds, the wall time less the
+main thread's wait for a CPU (Linux schedstat: a figure that a busy machine inflates less) and the load
+average (the ratio needs two idle cores).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import math
 import multiprocessing
 import os
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -30,17 +34,10 @@ import numpy as np
 
 from dft_data.atomic import write_npz
 from dft_data.flow.labels import DEFAULT_BOX_MARGIN, FlowLabels
-from dft_data.flow.pipeline import (
-    FlowConfig,
-    PairJob,
-    flow_job,
-    flow_npz_arrays,
-    job_labels,
-    label_pair,
-    plan_sequence,
-    run_flow,
-)
+from dft_data.flow.pair_unit import PairJob, flow_npz_arrays, job_labels, label_pair
+from dft_data.flow.pipeline import FlowConfig, flow_job, plan_sequence, run_flow
 from dft_data.geometry import grow_boxes, points_in_boxes, points_to_box_local
+from dft_data.jobs import run_job
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import read_velodyne
@@ -124,23 +121,46 @@ def _floor_unit(work: tuple[PairJob, str, str]) -> None:
 
 def floor_scaling(root: TrackingRoot, seqs: list[str], tmp: Path) -> tuple[float, float]:
     """Wall time of the I/O floor of every pair of ``seqs`` in this process and on two forked processes:
-    what two workers can gain at best on this machine's memory and file system."""
-    work = [(job, str(root.velodyne_path(s, job.frame_t)), str(tmp / "floor" / f"{s}_{job.frame_t:06d}.npz"))
-            for s in seqs for job in plan_sequence(root, s, tmp / "floor_plan", FlowConfig()).jobs]
-    for w in work:  # page cache warm for both timings
+    what two workers can gain at best on this machine's memory and file system. Each timing writes new
+    files into a folder of its own, as a flow job does (rewriting the same files would recycle the page
+    cache of the ones they replace, which a flow job's new files cannot)."""
+    jobs = [(s, job) for s in seqs for job in plan_sequence(root, s, tmp / "floor_plan", FlowConfig()).jobs]
+
+    def work(folder: Path) -> list[tuple[PairJob, str, str]]:
+        return [(job, str(root.velodyne_path(s, job.frame_t)), str(folder / f"{s}_{job.frame_t:06d}.npz"))
+                for s, job in jobs]
+
+    for w in work(tmp / "floor_warm"):  # the scans' page cache warm for both timings
         _floor_unit(w)
     t0 = time.perf_counter()
-    for w in work:
+    for w in work(tmp / "floor_one"):
         _floor_unit(w)
     one = time.perf_counter() - t0
     t0 = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
-        list(pool.imap_unordered(_floor_unit, work, chunksize=8))
+        list(pool.imap_unordered(_floor_unit, work(tmp / "floor_two"), chunksize=8))
     return one, time.perf_counter() - t0
 
 
+def _main_thread_runqueue() -> float:
+    """Seconds this thread has waited for a CPU while runnable (Linux schedstat; 0 elsewhere)."""
+    try:
+        stat = Path(f"/proc/self/task/{threading.get_native_id()}/schedstat").read_text().split()
+    except OSError:
+        return 0.0
+    return int(stat[1]) / 1e9
+
+
+#: The runs of --workers-scaling: label, workers, whether the local workers are threads (flow's way).
+SCALING_RUNS = (("1 worker", 1, True), ("2 workers (threads)", 2, True), ("2 workers (processes)", 2, False))
+
+
 def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp: Path) -> None:
-    """Wall time of `run_flow` on >= ``pairs`` pairs with 1 and 2 workers, and the speed-up."""
+    """Wall time of the whole flow job on >= ``pairs`` pairs with 1 worker, 2 worker threads (what `dft
+    flow` uses) and 2 spawned processes (what commands with GIL-bound units use), and the speed-ups.
+
+    Each run writes its 0.9 GB into a new folder, kept until the end as a user's labels are: new page cache,
+    which on the 2-core VM costs about as much as the labelling itself (the floor below pays it too)."""
     per_seq = root.num_frames(seq) - 1
     seqs = _copies(root, seq, math.ceil(pairs / per_seq))
     n_pairs = per_seq * len(seqs)
@@ -148,21 +168,25 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
     flow_job(root, tmp / "plan", FlowConfig(), seqs)
     plan_s = time.perf_counter() - t0
     run_flow(root, tmp / "warm", FlowConfig(), sequences=seqs[:1])  # numba cache and page cache warm
-    wall: dict[int, list[float]] = {1: [], 2: []}
-    cpu: dict[int, list[float]] = {1: [], 2: []}
+    wall: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
+    cpu: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
+    ready: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     for r in range(repeats):
-        for workers in (1, 2):
-            out = tmp / f"scaling_w{workers}_{r}"
-            t0, c0 = time.perf_counter(), _cpu_with_children()
-            run_flow(root, out, FlowConfig(), sequences=seqs, workers=workers)
-            wall[workers].append(time.perf_counter() - t0)
-            cpu[workers].append(_cpu_with_children() - c0)
-    one, two = float(np.median(wall[1])), float(np.median(wall[2]))
-    print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s")
-    print(f"run_flow 1 worker: {one:.2f} s, 2 workers: {two:.2f} s (median of {repeats}); "
-          f"2 workers / 1 worker: {one / two:.2f}x (target >= 1.6x)")
-    print(f"CPU s (this process + its workers, start-up included): 1 worker {np.median(cpu[1]):.2f}, "
-          f"2 workers {np.median(cpu[2]):.2f}")
+        for name, workers, threads in SCALING_RUNS:
+            out = tmp / f"scaling_{workers}{threads}_{r}"
+            t0, c0, q0 = time.perf_counter(), _cpu_with_children(), _main_thread_runqueue()
+            job = flow_job(root, out, FlowConfig(), seqs)
+            run_job(dataclasses.replace(job, threads=threads), workers=workers)
+            wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(_cpu_with_children() - c0)
+            ready[name].append(wall[name][-1] - (_main_thread_runqueue() - q0))
+    print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s (timed below too)")
+    one = float(np.median(wall["1 worker"]))
+    for name, _, _ in SCALING_RUNS:
+        w = float(np.median(wall[name]))
+        print(f"{name:>22}: {w:5.2f} s wall, {one / w:.2f}x of 1 worker (target >= 1.6x); CPU s (this "
+              f"process + its workers, start-up included) {np.median(cpu[name]):5.2f}; wall less this "
+              f"thread's wait for a CPU {np.median(ready[name]):5.2f} s (median of {repeats})")
     f1, f2 = floor_scaling(root, seqs, tmp)
     print(f"I/O floor alone (read both scans, write the npz): 1 process {f1:.2f} s, 2 processes {f2:.2f} s: "
           f"{f1 / f2:.2f}x, the most two workers can gain here")

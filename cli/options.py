@@ -79,8 +79,8 @@ def refuse_inside_inputs(out: Path, inputs: Mapping[str, Path | None], option: s
 
 #: The batch commands' shared options (every command on :mod:`dft_data.jobs`).
 WorkersOption = Annotated[int, typer.Option(
-    "--workers", min=1, help="Local processes running the units (a pool starts only when the job is big "
-    "enough to gain from it; the files do not depend on it).",
+    "--workers", min=1, help="Local workers running the units (threads for `dft flow`, else processes, "
+    "started only when the job is big enough to gain from them; the files do not depend on it).",
 )]
 SchedulerOption = Annotated[str | None, typer.Option(
     "--scheduler", help="Dask scheduler tcp://HOST:PORT: run the units on that cluster instead (inputs "

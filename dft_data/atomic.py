@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import io
 import json
 import os
 import tempfile
@@ -66,10 +65,11 @@ def write_json(path: str | Path, obj: Any) -> None:
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:
-    """Uncompressed npz, byte-identical for identical arrays (fixed zip timestamps)."""
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    write_bytes(path, buf.getvalue())
+    """Uncompressed npz, byte-identical for identical arrays (fixed zip timestamps). Written straight
+    into the temporary file: an in-memory copy first costs two more copies of the data and, for the
+    megabytes of a flow npz, more time in fresh memory than the write itself."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def is_within(path: str | Path, folder: str | Path) -> bool:

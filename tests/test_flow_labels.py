@@ -198,3 +198,25 @@ def test_label_kernel_matches_numpy_reference(seed: int) -> None:
     np.testing.assert_allclose(got[0], want[0], atol=1e-5)
     np.testing.assert_array_equal(got[1], want[1])
     np.testing.assert_array_equal(got[2], want[2])
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), clearance=st.sampled_from([0.0, 0.1]))
+def test_float32_scan_read_in_place_gives_the_labels_of_its_float64_copy(seed: int, clearance: float) -> None:
+    """A float32 (N, 4) scan goes to the kernels without a copy; each value widens exactly, so the labels
+    are bit for bit those of the float64 x y z copy."""
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 6))
+    b0 = np.column_stack([rng.uniform(-8, 8, (m, 3)), rng.uniform(1, 5, (m, 3)), rng.uniform(-4, 4, m)])
+    b1 = b0 + np.column_stack([rng.normal(0, 1, (m, 3)), np.zeros((m, 3)), rng.normal(0, 0.5, m)])
+    scan = np.column_stack([rng.uniform(-10, 10, (2000, 3)), rng.random(2000)]).astype(np.float32)
+    ego = SE3(rot_z(rng.normal(0, 0.1)), rng.normal(0, 1, 3))
+    ids = np.arange(m)
+    exclude = b0[:1] + [5.0, 5.0, 0, 0, 0, 0, 0]
+    kw = {"box_margin": 0.1, "ground_clearance": clearance, "exclude_boxes_tm1": exclude}
+    got = compute_flow(scan, b0, ids, b1, ids, ego, **kw)
+    want = compute_flow(scan[:, :3].astype(np.float64), b0, ids, b1, ids, ego, **kw)
+    for a, b in zip((got.flow, got.valid, got.track_id), (want.flow, want.valid, want.track_id), strict=True):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    with pytest.raises(ValueError, match="points must be"):
+        compute_flow(scan[:, :2], b0, ids, b1, ids, ego)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +16,10 @@ from dft_cli import flow_cmd
 from helpers import ENDING_TRACK, OBJECTS, build_world
 from typer.testing import CliRunner
 
+from dft_data.atomic import write_npz
 from dft_data.errors import DftInputError
-from dft_data.flow.pipeline import FlowConfig, read_flow_npz, run_flow
+from dft_data.flow.pipeline import FlowConfig, flow_job, read_flow_npz, run_flow
+from dft_data.jobs import run_job
 from dft_data.kitti.root import TrackingRoot
 
 
@@ -177,10 +182,17 @@ def test_workers_and_dask_give_identical_bytes(
     world: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr("dft_data.jobs.local.MIN_POOL_SECONDS", 0.0)  # a pool even for this small job
-    run_flow(TrackingRoot(world), tmp_path / "w1", FlowConfig(), sequences=["0000", "0001"], workers=1)
-    run_flow(TrackingRoot(world), tmp_path / "w2", FlowConfig(), sequences=["0000", "0001"], workers=2)
+    seqs = ["0000", "0001"]
+    run_flow(TrackingRoot(world), tmp_path / "w1", FlowConfig(), sequences=seqs, workers=1)
     one = _files(tmp_path / "w1")
-    assert len(one) == 11 and one == _files(tmp_path / "w2")
+    assert len(one) == 11
+    for workers in (2, 3):  # worker threads (flow's units release the GIL)
+        run_flow(TrackingRoot(world), tmp_path / f"w{workers}", FlowConfig(), sequences=seqs, workers=workers)
+        assert _files(tmp_path / f"w{workers}") == one
+    # the same job on spawned processes, which import only dft_data.flow.pair_unit to run a pair
+    job = flow_job(TrackingRoot(world), tmp_path / "p3", FlowConfig(), seqs)
+    run_job(dataclasses.replace(job, threads=False), workers=3)
+    assert _files(tmp_path / "p3") == one
     from dask.distributed import LocalCluster
 
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
@@ -231,7 +243,7 @@ def test_bad_inputs_name_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     scan = root / "training" / "velodyne" / "0000" / "000001.bin"
     good = scan.read_bytes()
     scan.write_bytes(good[:-6])
-    for workers in (1, 2):  # the error crosses the process pool intact
+    for workers in (1, 2):  # the error comes back intact from a worker thread
         with pytest.raises(DftInputError, match="multiple of 16") as err:
             run_flow(TrackingRoot(root), tmp_path / f"w{workers}", FlowConfig(), sequences=["0000"],
                      workers=workers)
@@ -242,3 +254,36 @@ def test_bad_inputs_name_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     (tmp_path / "out" / "manifest.json").write_text("{not json")
     with pytest.raises(DftInputError, match="JSON"):
         run_flow(TrackingRoot(root), tmp_path / "out", FlowConfig(), sequences=["0000"])
+
+
+def test_pair_unit_imports_no_planning_modules() -> None:
+    """A spawned worker unpickles ``label_pair`` and its ``PairJob`` from dft_data.flow.pair_unit: that
+    import leaves out pandas, scipy.spatial, the label and pose readers and the CLI (they cost a worker
+    about half a second of start-up)."""
+    heavy = ["pandas", "scipy.spatial", "dft_data.flow.pipeline", "dft_data.kitti.labels",
+             "dft_data.kitti.oxts", "typer", "rich"]
+    code = f"import sys, dft_data.flow.pair_unit; print([m for m in {heavy!r} if m in sys.modules])"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "[]"
+
+
+def test_write_npz_bytes_and_failed_write(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The npz written straight into the temporary file has the bytes of numpy's own in-memory npz, and a
+    failing write leaves neither the output nor a temporary file."""
+    import io
+
+    arrays = {"flow": np.arange(12, dtype=np.float32).reshape(4, 3), "valid": np.array([1, 0, 1, 1], bool),
+              "method": np.str_("transformation"), "frame_to": np.int64(3)}
+    write_npz(tmp_path / "a.npz", **arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    assert (tmp_path / "a.npz").read_bytes() == buf.getvalue()
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", full)
+    with pytest.raises(OSError) as err:
+        write_npz(tmp_path / "out" / "b.npz", **arrays)
+    assert err.value.filename == str(tmp_path / "out" / "b.npz")
+    assert list((tmp_path / "out").iterdir()) == []

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -21,6 +22,7 @@ import pytest
 from dft_data.atomic import write_text
 from dft_data.errors import DftInputError
 from dft_data.jobs import Job, Record, Unit, pool_size, run_job
+from dft_data.jobs.local import MAX_THREAD_WORKERS, QUEUED_PER_WORKER, local_workers
 from dft_data.jobs.manifest import TMP_PATTERN
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,8 +34,8 @@ def square_unit(payload: dict[str, Any]) -> Record:
     if payload.get("fail"):
         raise DftInputError(path.with_suffix(".in"), f"bad unit {payload['value']}", line=3)
     time.sleep(payload.get("sleep", 0.0))
-    if payload.get("pids"):  # which process ran it (outside OUT)
-        write_text(Path(payload["pids"]) / str(os.getpid()), "")
+    if payload.get("pids"):  # which process and thread ran it (outside OUT)
+        write_text(Path(payload["pids"]) / f"{os.getpid()}-{threading.get_native_id()}", "")
     write_text(path.with_suffix(".ran"), "")
     write_text(path, f"{payload['value'] ** 2}\n")
     return {"value": payload["value"], "square": payload["value"] ** 2}
@@ -71,6 +73,13 @@ def test_pool_only_when_the_job_is_big_enough() -> None:
     assert pool_size(2, 299, 0.01) == 1  # 2.99 s of work: start-up would eat the gain
     assert pool_size(2, 300, 0.01) == 2
     assert pool_size(8, 3, 5.0) == 3
+    assert pool_size(2, 2, 0.001, threads=True) == 2  # threads cost nothing to start
+    assert pool_size(3, 1, 10.0, threads=True) == pool_size(1, 50, 1.0, threads=True) == 1
+    assert local_workers(2, 10, 0.01, threads=True) == (2, True)
+    assert local_workers(2, 10, 0.01, threads=False) == (1, False)
+    many = MAX_THREAD_WORKERS + 1  # past the GIL's share: processes, with their start-up rule
+    assert local_workers(many, 10, 0.01, threads=True) == (1, False)
+    assert local_workers(many, 1000, 0.01, threads=True) == (many, False)
     with pytest.raises(ValueError):
         pool_size(0, 10, 1.0)
 
@@ -232,10 +241,11 @@ def test_first_error_cancels_the_rest_serial(tmp_path: Path) -> None:
 
 
 def test_first_error_cancels_the_rest_on_a_pool(tmp_path: Path, pool_always: None) -> None:
-    # units 0-3 go to the two spawned workers' queue, unit 4 is the first this process runs itself
-    with pytest.raises(DftInputError, match="bad unit 4"):
-        run_job(_job(tmp_path / "here", range(60), fail=4, sleep=0.05), workers=3)
-    assert set(_ran(tmp_path / "here")) <= {"u000", "u001", "u002", "u003"}  # nothing after the error ran
+    # the first units go to the two spawned workers' queue, the next is the first this process runs itself
+    ahead = 2 * QUEUED_PER_WORKER
+    with pytest.raises(DftInputError, match=f"bad unit {ahead}"):
+        run_job(_job(tmp_path / "here", range(60), fail=ahead, sleep=0.05), workers=3)
+    assert set(_ran(tmp_path / "here")) <= {f"u{v:03d}" for v in range(ahead)}  # nothing after the error ran
     partial = json.loads((tmp_path / "here" / "manifest.json").read_text())
     assert sorted(partial["units"]) == _ran(tmp_path / "here")  # what did finish is recorded
     # an error in a spawned worker comes back intact through pickling and stops the job (this process
@@ -246,6 +256,30 @@ def test_first_error_cancels_the_rest_on_a_pool(tmp_path: Path, pool_always: Non
     assert len(_ran(tmp_path / "there")) < 59
     partial = json.loads((tmp_path / "there" / "manifest.json").read_text())
     assert sorted(partial["units"]) == _ran(tmp_path / "there")
+
+
+@pytest.mark.parametrize("where", ["here", "thread"])
+def test_first_error_cancels_the_rest_on_threads(tmp_path: Path, where: str) -> None:
+    # this thread runs unit 2 * QUEUED_PER_WORKER first; unit 1 fails in the worker thread
+    fail = 2 * QUEUED_PER_WORKER if where == "here" else 1
+    with pytest.raises(DftInputError, match=f"bad unit {fail}") as err:
+        run_job(_job(tmp_path, range(60), fail=fail, sleep=0.05, threads=True), workers=3)
+    assert err.value.line == 3
+    ran = _ran(tmp_path)
+    assert len(ran) <= 2 * QUEUED_PER_WORKER + 2  # the queued units were cancelled
+    partial = json.loads((tmp_path / "manifest.json").read_text())
+    assert partial["complete"] is False and sorted(partial["units"]) == ran
+
+
+def test_same_bytes_on_threads(tmp_path: Path) -> None:
+    serial = run_job(_job(tmp_path / "w1", range(30), threads=True)).manifest
+    for workers in (2, 3):
+        out = tmp_path / f"w{workers}"
+        result = run_job(_job(out, range(30), sleep=0.01, pids=tmp_path / f"pids{workers}", threads=True),
+                         workers=workers)
+        names = [p.name for p in (tmp_path / f"pids{workers}").iterdir()]
+        assert {n.split("-")[0] for n in names} == {str(os.getpid())} and len(names) == workers
+        assert _files(out) == _files(tmp_path / "w1") and result.manifest == serial
 
 
 def test_same_bytes_on_one_two_workers_and_dask(tmp_path: Path, pool_always: None) -> None:
@@ -288,6 +322,52 @@ _ORPHAN_SCRIPT = textwrap.dedent('''
                   summarise=lambda r: {"counts": {"units": len(r)}})
         run_job(job, workers=3)  # this process and two spawned workers
 ''')
+
+
+_MAIN_SCRIPT = textwrap.dedent('''
+    import os, sys
+    from pathlib import Path
+    out = Path(sys.argv[1])
+    out.mkdir(exist_ok=True)
+    (out / f"main_run_by_{os.getpid()}").write_text("")  # outside the guard: a re-import would run it
+    if __name__ == "__main__":
+        import dft_data.jobs.local as local
+        from dft_data.jobs import Job, Unit, run_job
+        from where_unit import where
+        local.MIN_POOL_SECONDS = 0.0
+        units = [Unit(f"u{i:03d}", (f"u{i:03d}.txt",), {"out": str(out), "i": i}) for i in range(24)]
+        job = Job(command="where", method="-", options={}, inputs={}, out=out, units=units, fn=where,
+                  summarise=lambda r: {"counts": {"units": len(r)}})
+        run_job(job, workers=2)
+''')
+_WHERE_UNIT = textwrap.dedent('''
+    import os, sys, time
+    from pathlib import Path
+    from dft_data.atomic import write_text
+
+    def where(payload):
+        time.sleep(0.05)
+        write_text(Path(payload["out"]) / f"u{payload['i']:03d}.txt", "done")
+        main = getattr(sys.modules["__main__"], "__file__", None)
+        return {"pid": os.getpid(), "main": main, "typer": "typer" in sys.modules}
+''')
+
+
+def test_spawned_workers_do_not_import_the_parents_main(tmp_path: Path) -> None:
+    """With the unit function in a module of its own, a spawned worker imports that module only: not the
+    parent's script (for ``dft``, the CLI with typer and rich)."""
+    (tmp_path / "main.py").write_text("import typer\n" + _MAIN_SCRIPT)
+    (tmp_path / "where_unit.py").write_text(_WHERE_UNIT)
+    out = tmp_path / "out"
+    parent = subprocess.run([sys.executable, str(tmp_path / "main.py"), str(out)], cwd=REPO, timeout=300,
+                            capture_output=True, text=True)
+    assert parent.returncode == 0, parent.stderr
+    records = [u["record"] for u in json.loads((out / "manifest.json").read_text())["units"].values()]
+    mains = {int(p.name.rsplit("_", 1)[1]) for p in out.glob("main_run_by_*")}
+    workers = {r["pid"] for r in records} - mains
+    assert len(mains) == 1 and len(workers) == 1  # the script ran once, in the parent; a worker ran units
+    assert {(r["main"], r["typer"]) for r in records if r["pid"] in workers} == {(None, False)}
+    assert {r["main"] for r in records if r["pid"] in mains} == {str(tmp_path / "main.py")}
 
 
 def _alive(pid: int) -> bool:

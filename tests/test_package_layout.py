@@ -149,3 +149,19 @@ def test_the_checker_finds_a_cycle_through_a_function_level_import(tmp_path: Pat
     assert cycles(graph) == [["dft_data.a", "dft_data.b", "dft_data.c"]]
     (pkg / "c" / "__init__.py").write_text("")
     assert cycles(import_graph(tmp_path)) == []
+
+
+def test_the_lazy_kitti_names_match_the_type_checking_imports() -> None:
+    import dft_data.kitti as kitti
+
+    tree = ast.parse((PROJECT / "dft_data" / "kitti" / "__init__.py").read_text())
+    block = next(n for n in tree.body if isinstance(n, ast.If) and _is_type_checking(n.test))
+    checked = {
+        (node.module.rsplit(".", 1)[1], a.name)
+        for node in block.body
+        if isinstance(node, ast.ImportFrom) and node.module
+        for a in node.names
+    }
+    lazy = {(module, name) for module, names in kitti._SOURCE.items() for name in names}
+    assert checked == lazy
+    assert all(getattr(kitti, name) is not None for name in kitti.__all__)

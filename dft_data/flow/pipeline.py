@@ -4,9 +4,11 @@ A unit reads the scan of frame t-1, computes its labels (:func:`dft_data.flow.la
 writes ``OUT/SSSS/FFFFFF.npz`` atomically; units run in this process, a spawned process pool or a Dask
 cluster and give byte-identical files whatever runs them. A unit's payload is a :class:`PairJob`: paths,
 the few boxes of both frames and the ego motion (a few hundred bytes), so the parent sends little and the
-worker reads the scan itself. ``OUT/manifest.json`` records options, inputs, counts over the whole job,
-the ego-motion availability per sequence, the skipped pairs and each pair's counts; the rerun rule is the
-job layer's (same options and inputs resume, others need ``overwrite``).
+worker reads the scan itself; the unit side lives in :mod:`dft_data.flow.pair_unit`, which a worker
+imports without this module's planning imports (pandas, scipy). ``OUT/manifest.json`` records options,
+inputs, counts over the whole job, the ego-motion availability per sequence, the skipped pairs and each
+pair's counts; the rerun rule is the job layer's (same options and inputs resume, others need
+``overwrite``).
 """
 
 from __future__ import annotations
@@ -18,23 +20,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from dft_data.atomic import write_npz
 from dft_data.errors import DftInputError
-from dft_data.flow.labels import DEFAULT_BOX_MARGIN, METHODS, FlowLabels, Method, compute_flow
+from dft_data.flow.labels import DEFAULT_BOX_MARGIN, METHODS, FlowLabels, Method
+from dft_data.flow.pair_unit import PairJob, label_pair, pair_counts
 from dft_data.flow.tracklets import DEFAULT_CLASSES, SequenceBoxes, resolve_classes, sequence_boxes
 from dft_data.geometry import SE3
 from dft_data.jobs import Job, Progress, Record, Unit, run_job
 from dft_data.jobs import read_manifest as read_manifest  # re-exported for the readers of a flow OUT
 from dft_data.kitti.oxts import ego_motion
 from dft_data.kitti.root import TrackingRoot
-from dft_data.kitti.velodyne import read_velodyne
 
 MANIFEST_VERSION = 1
 COUNT_KEYS = ("points", "valid", "object_points", "object_valid")
-#: Expected seconds of one pair (an HDL-64E scan of ~120k points: read, label, write), for the pool
-#: threshold of :func:`dft_data.jobs.pool_size`.
+#: Expected seconds of one pair (an HDL-64E scan of ~120k points: read, label, write), for the process
+#: pool threshold of :func:`dft_data.jobs.pool_size` (the pairs run on threads, which have none).
 PAIR_SECONDS = 0.01
 
 
@@ -74,70 +74,12 @@ class FlowConfig:
 
 
 @dataclass(frozen=True)
-class PairJob:
-    """Everything one pair needs; plain arrays so it travels to a process pool or a Dask worker.
-
-    boxes_*: (M, 7) lidar boxes of frames t-1 / t; exclude_tm1: (L, 7) boxes of unlabelled classes;
-    lidar_t_SE3_lidar_tm1: the ego motion, None when unknown.
-    """
-
-    seq: str
-    frame_tm1: int
-    frame_t: int
-    scan_path: str
-    out_path: str
-    boxes_tm1: NDArray[np.float64]
-    track_ids_tm1: NDArray[np.int64]
-    boxes_t: NDArray[np.float64]
-    track_ids_t: NDArray[np.int64]
-    exclude_tm1: NDArray[np.float64]
-    lidar_t_SE3_lidar_tm1: SE3 | None
-    method: Method
-    box_margin: float
-    ground_clearance: float = 0.0
-
-
-@dataclass(frozen=True)
 class SequencePlan:
     seq: str
     num_frames: int
     ego_known: bool
     jobs: list[PairJob] = field(default_factory=list)
     skipped: list[dict[str, Any]] = field(default_factory=list)
-
-
-def pair_counts(labels: FlowLabels) -> dict[str, int]:
-    """Counts of one pair's labels (the manifest's ``counts``)."""
-    obj = labels.track_id >= 0
-    return {"points": int(labels.valid.shape[0]), "valid": int(labels.valid.sum()),
-            "object_points": int(obj.sum()), "object_valid": int((obj & labels.valid).sum())}
-
-
-def flow_npz_arrays(labels: FlowLabels, frame_t: int, method: str, ego: SE3 | None) -> dict:
-    """The arrays of a flow npz in SPEC's format (identity ego transform when unknown)."""
-    return {
-        "flow": labels.flow.astype(np.float32),
-        "valid": labels.valid.astype(bool),
-        "track_id": labels.track_id.astype(np.int32),
-        "frame_to": np.int64(frame_t),
-        "method": np.str_(method),
-        "lidar_t_SE3_lidar_tm1": np.eye(4) if ego is None else ego.as_matrix(),
-    }
-
-
-def job_labels(job: PairJob, points_tm1: NDArray[np.floating]) -> FlowLabels:
-    """The labels of a job's pair for the points (N, >=3) of frame t-1."""
-    return compute_flow(points_tm1, job.boxes_tm1, job.track_ids_tm1, job.boxes_t, job.track_ids_t,
-                        job.lidar_t_SE3_lidar_tm1,
-                        method=job.method, box_margin=job.box_margin, exclude_boxes_tm1=job.exclude_tm1,
-                        ground_clearance=job.ground_clearance)
-
-
-def label_pair(job: PairJob) -> dict[str, int]:
-    """Run one job: read the scan of t-1, label it, write the npz atomically; returns its counts."""
-    labels = job_labels(job, read_velodyne(job.scan_path))
-    write_npz(job.out_path, **flow_npz_arrays(labels, job.frame_t, job.method, job.lidar_t_SE3_lidar_tm1))
-    return pair_counts(labels)
 
 
 def read_flow_npz(path: str | Path) -> dict[str, Any]:
@@ -264,7 +206,7 @@ def flow_job(root: TrackingRoot, out: str | Path, config: FlowConfig,
         command="flow", method=config.method, options=config.options(),
         inputs={"root": str(root.path.resolve()), "subset": root.subset, "sequences": [p.seq for p in plans]},
         out=out, units=units, fn=label_pair, summarise=lambda records: _summary(plans, records),
-        recount=_recount, unit_seconds=PAIR_SECONDS, version=MANIFEST_VERSION,
+        recount=_recount, unit_seconds=PAIR_SECONDS, threads=True, version=MANIFEST_VERSION,
     )
 
 
@@ -282,7 +224,8 @@ def run_flow(
     """Label every pair of ``sequences`` (default: all of ``root``) into ``out``; returns the manifest
     written to OUT/manifest.json.
 
-    ``workers`` > 1 uses a process pool when the job is big enough; ``scheduler`` (``tcp://HOST:PORT``)
+    ``workers`` > 1 labels pairs on that many threads (the kernels, numpy and the file I/O release the
+    GIL, so threads need no start-up and nothing is pickled); ``scheduler`` (``tcp://HOST:PORT``)
     submits the pairs to a Dask cluster instead (the root and ``out`` must then be on storage the workers
     share). The rerun rule, ``overwrite`` and ``progress(done, total)`` are :func:`dft_data.jobs.run_job`'s.
     """

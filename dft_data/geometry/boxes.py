@@ -116,7 +116,7 @@ def points_to_box_local(points: NDArray[np.floating], box: NDArray[np.floating])
     return box_pose(box).inverse().transform_from(points)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _points_in_boxes_kernel(
     pts: NDArray[np.float64], boxes: NDArray[np.float64], margin: float
 ) -> NDArray[np.int32]:

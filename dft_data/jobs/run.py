@@ -10,7 +10,7 @@ from typing import Any
 
 from dft_data.atomic import write_json
 from dft_data.jobs.cluster import dask_runner
-from dft_data.jobs.local import Runner, pool_runner, pool_size, run_here
+from dft_data.jobs.local import Runner, local_workers, pool_runner, run_here
 from dft_data.jobs.manifest import (
     MANIFEST_NAME,
     identity,
@@ -65,8 +65,8 @@ def _manifest(job: Job, records: dict[str, Record], complete: bool) -> dict[str,
 def _runner(job: Job, workers: int, scheduler: str | None, pending: int) -> Runner:
     if scheduler is not None:
         return dask_runner(scheduler, job.command)
-    size = pool_size(workers, pending, job.unit_seconds)
-    return run_here if size == 1 else pool_runner(size)
+    size, threads = local_workers(workers, pending, job.unit_seconds, job.threads)
+    return run_here if size == 1 else pool_runner(size, threads=threads)
 
 
 def _folders(job: Job, units: list[Unit]) -> set[Path]:
@@ -89,8 +89,9 @@ def run_job(
     which first deletes every output the previous manifest lists (those of all its planned units,
     finished or not, and its files). The manifest is written before the first unit, every
     :data:`FLUSH_SECONDS` while units finish, on an error and at the end, with every finished unit's
-    record, so counts cover the whole job across interrupted runs. ``workers`` > 1 uses a spawned pool when
-    the job is big enough (:func:`dft_data.jobs.local.pool_size`); ``scheduler`` sends the units to that
+    record, so counts cover the whole job across interrupted runs. ``workers`` > 1 uses worker threads
+    (``job.threads``) or a spawned pool when the job is big enough (:func:`dft_data.jobs.local.
+    local_workers`); ``scheduler`` sends the units to that
     Dask scheduler instead. The first error cancels the units not started and is raised.
     """
     if workers < 1:

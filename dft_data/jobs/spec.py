@@ -37,7 +37,11 @@ class Job:
     then not redone); files: outputs written by ``prepare`` (relative to OUT), listed for
     ``--overwrite``; prepare: optional work in this process after the rerun check and before the units
     (e.g. label files); unit_seconds: the expected cost of one unit, which decides whether a process
-    pool pays for its start-up (:func:`dft_data.jobs.local.pool_size`); version: the manifest version.
+    pool pays for its start-up (:func:`dft_data.jobs.local.pool_size`); threads: True when ``fn`` spends
+    most of its time outside the GIL (numba ``nogil`` kernels, numpy on large arrays, file I/O) and is
+    safe to run in several threads at once: up to :data:`dft_data.jobs.local.MAX_THREAD_WORKERS` local
+    workers are then threads of this process (nothing to start or pickle) instead of spawned processes;
+    version: the manifest version.
     """
 
     command: str
@@ -52,6 +56,7 @@ class Job:
     files: tuple[str, ...] = ()
     prepare: Callable[[], None] | None = None
     unit_seconds: float = 0.05
+    threads: bool = False
     version: int = 1
 
     def __post_init__(self) -> None:
