@@ -99,6 +99,8 @@ def test_training_pair_labels() -> None:
     np.testing.assert_allclose(s.point_boxes1[car], np.repeat(pair.boxes1[:1], car.sum(), 0), rtol=1e-6)
     assert s.inbox[car].all() and not s.inbox[s.seg1 == 0].any()
     assert s.boxes1.shape == (2, 7) and list(s.classes1) == ["Car", "Pedestrian"]  # the van is not a class
+    assert s.box_points1.tolist() == [int((s.seg1 == 1).sum()), int((s.seg1 == 2).sum())]
+    assert s.box_points1.min() > 0
 
 
 def test_select_points_crops_and_thins_deterministically() -> None:

@@ -103,20 +103,22 @@ def build_training_pair(pair: FramePair, cfg: ModelConfig) -> TrainingPair:
     p1 = np.ascontiguousarray(np.asarray(pair.points1, dtype=np.float32)[s1])
     p2 = np.ascontiguousarray(np.asarray(pair.points2, dtype=np.float32)[s2])
     seg1, pb1, idx1 = point_labels(p1, pair.boxes1, pair.classes1)
-    seg2, pb2, _ = point_labels(p2, pair.boxes2, pair.classes2)
+    seg2, pb2, idx2 = point_labels(p2, pair.boxes2, pair.classes2)
     flow = np.asarray(pair.flow, dtype=np.float32)[s1]
     inbox = (idx1 >= 0) & np.asarray(pair.valid, dtype=bool)[s1]
     b1, c1 = _class_boxes(pair.boxes1, pair.classes1)
     b2, c2 = _class_boxes(pair.boxes2, pair.classes2)
-    n1, n2 = _box_points(p1, b1), _box_points(p2, b2)
+    n1, n2 = _class_box_points(idx1, pair.classes1), _class_box_points(idx2, pair.classes2)
     return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2, n1, n2)
 
 
-def _box_points(points: NDArray[np.float32], boxes: NDArray[np.float64]) -> NDArray[np.int64]:
-    if boxes.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64)
-    of = points_in_boxes(points[:, :3].astype(np.float64), boxes, DEFAULT_BOX_MARGIN)
-    return np.bincount(of[of >= 0], minlength=boxes.shape[0]).astype(np.int64)
+def _class_box_points(box_index: NDArray[np.int32], classes: NDArray[np.str_]) -> NDArray[np.int64]:
+    """Points held by each box of CLASSES, from :func:`point_labels`' box index (N,) into the boxes that
+    are not DontCare, in the order of :func:`_class_boxes`."""
+    cls = np.asarray(classes).astype(str)
+    labelled = cls[cls != "DontCare"]
+    counts = np.bincount(box_index[box_index >= 0], minlength=labelled.shape[0])
+    return counts[np.isin(labelled, CLASSES)].astype(np.int64)
 
 
 class RootPairs:
