@@ -1,10 +1,18 @@
-"""Point-cloud operators in plain torch (CPU or CUDA): farthest point sampling, k nearest neighbours and
-inverse-distance interpolation."""
+"""Point-cloud operators in torch (CPU or CUDA): farthest point sampling (a numba kernel on the CPU),
+k nearest neighbours and inverse-distance interpolation."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numba
 import numpy as np
 import torch
+from llvmlite import ir
+from numba import types
+from numba.core.typing.templates import Signature
+from numba.extending import intrinsic
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 from torch import Tensor
 
@@ -14,16 +22,88 @@ _KNN_CHUNK_ELEMENTS = 1 << 22  # distance-matrix entries per chunk (16 MB of flo
 _KD_TREE_MIN_PAIRS = 1 << 24
 
 
+@intrinsic
+def _fma(
+    typingctx: object, a: types.Type, b: types.Type, c: types.Type
+) -> tuple[Signature, Callable[..., ir.Value]] | None:
+    """``a * b + c`` rounded once, for three floats of one type (LLVM's ``llvm.fma``: exactly rounded on
+    every CPU, a single instruction where the CPU has FMA)."""
+    if not (isinstance(a, types.Float) and a == b == c):
+        return None
+
+    def codegen(context: object, builder: ir.IRBuilder, sig: Signature, args: list[ir.Value]) -> ir.Value:
+        return builder.fma(*args)
+
+    return a(a, b, c), codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def _fps_kernel(xyz: NDArray[np.float32], m: int) -> NDArray[np.int64]:
+    """Indices (m,) of FPS over ``xyz`` (N, 3) float32, N >= 1: the arithmetic of :func:`_fps_torch` step
+    for step (see :func:`farthest_point_sample`), NaN included."""
+    n = xyz.shape[0]
+    count = min(m, n)
+    x, y, z = xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy()
+    dist = np.full(n, np.inf, dtype=np.float32)
+    # the distances are >= +0 or NaN: as int32 bit patterns the non-negative floats keep their order, and
+    # an integer maximum vectorises where a float one does not
+    bits = dist.view(np.int32)
+    idx = np.zeros(m, dtype=np.int64)
+    last = 0
+    for i in range(1, count):
+        cx, cy, cz = x[last], y[last], z[last]
+        nan = False
+        for j in range(n):
+            dx, dy, dz = x[j] - cx, y[j] - cy, z[j] - cz
+            d = _fma(dz, dz, _fma(dy, dy, dx * dx))
+            cur = dist[j]
+            cur = d if (d < cur or d != d) else cur  # torch.minimum: a NaN wins
+            dist[j] = cur
+            nan |= cur != cur
+        if nan:  # torch.argmax: the first NaN
+            for j in range(n):
+                if dist[j] != dist[j]:
+                    last = j
+                    break
+        else:  # torch.argmax: the first maximum
+            top = bits[0]
+            for j in range(n):
+                top = bits[j] if bits[j] > top else top
+            for j in range(n):
+                if bits[j] == top:
+                    last = j
+                    break
+        idx[i] = last
+    for i in range(count, m):
+        idx[i] = idx[i % count]
+    return idx
+
+
 @torch.no_grad()
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     """Indices (m,) int64 of ``m`` points of ``xyz`` (N, 3) by farthest point sampling.
 
     Starts at index 0; each next point is the one farthest from those chosen so far (ties to the lowest
     index, as ``argmax``). With N < m the FPS order of all N points repeats cyclically.
+
+    The squared distance is ``fma(dz, dz, fma(dy, dy, dx * dx))``: torch's vectorised ``addcmul_`` in
+    :func:`_fps_torch` rounds ``d + t * t`` once (an FMA) on AVX2 and AVX512 CPUs, and rounding the
+    product and the sum apart picks other points (about 1 such sum in 6 differs in its last bit). Float32
+    CPU tensors run :func:`_fps_kernel`: the indices of :func:`_fps_torch` on those CPUs, and the same on
+    every CPU. Other devices and dtypes run the torch loop (which rounds apart under
+    ``ATEN_CPU_CAPABILITY=default``).
     """
-    n = xyz.shape[0]
-    if n == 0:
+    if xyz.shape[0] == 0:
         raise ValueError("farthest point sampling of an empty point set")
+    if xyz.device.type == "cpu" and xyz.dtype == torch.float32:
+        return torch.from_numpy(_fps_kernel(xyz.detach().contiguous().numpy(), m))
+    return _fps_torch(xyz, m)
+
+
+@torch.no_grad()
+def _fps_torch(xyz: Tensor, m: int) -> Tensor:
+    """:func:`farthest_point_sample` (N >= 1) as a loop of torch ops, for any device and dtype."""
+    n = xyz.shape[0]
     count = min(m, n)
     idx = torch.zeros(count, dtype=torch.long, device=xyz.device)
     dist = torch.full((n,), float("inf"), dtype=xyz.dtype, device=xyz.device)
