@@ -13,9 +13,11 @@ label ``--copies`` hard-linked copies of the sequence (more pairs without more s
 --workers-scaling times the whole flow job (planning, pool start, labelling, manifest) on >= ``--pairs``
 pairs (hard-linked copies of a 21-frame synthetic sequence) with 1 worker, 2 worker threads (what `dft
 flow --workers 2` uses) and 2 spawned processes (the pool of commands whose units hold the GIL),
-alternating, and prints the medians, the ratios (target >= 1.6x), the CPU seconds, the wall time less the
-main thread's wait for a CPU (Linux schedstat: a figure that a busy machine inflates less) and the load
-average (the ratio needs two idle cores).
+alternating, each run from the same state (the previous run's output deleted, its page cache freed, and
+synced), and prints the medians, the ratios (target >= 1.6x), the CPU seconds, the wall time less the
+main thread's wait for a CPU (Linux schedstat: a figure that a busy machine inflates less), the free
+memory, two ceilings (the I/O floor and a pure-CPU loop on 2 processes) and the load average (the ratio
+needs two idle cores).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import dataclasses
 import math
 import multiprocessing
 import os
+import shutil
 import tempfile
 import threading
 import time
@@ -132,14 +135,49 @@ def floor_scaling(root: TrackingRoot, seqs: list[str], tmp: Path) -> tuple[float
 
     for w in work(tmp / "floor_warm"):  # the scans' page cache warm for both timings
         _floor_unit(w)
+    shutil.rmtree(tmp / "floor_warm")
+    os.sync()
     t0 = time.perf_counter()
     for w in work(tmp / "floor_one"):
         _floor_unit(w)
     one = time.perf_counter() - t0
+    shutil.rmtree(tmp / "floor_one")
+    os.sync()
     t0 = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
         list(pool.imap_unordered(_floor_unit, work(tmp / "floor_two"), chunksize=8))
     return one, time.perf_counter() - t0
+
+
+def _spin(n: int) -> float:
+    """Seconds of a pure-Python loop of ``n`` steps (no memory traffic, no GIL shared across processes)."""
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(n):
+        total += i * i
+    return time.perf_counter() - t0
+
+
+def cpu_ceiling(steps: int = 20_000_000, repeats: int = 3) -> float:
+    """Median speed-up of two forked processes over one on a pure-CPU loop: what two workers can gain at
+    best from this machine's cores (on a VM, steal time and a shared host lower it)."""
+    ratios = []
+    for _ in range(repeats):
+        one = _spin(steps)
+        t0 = time.perf_counter()
+        with multiprocessing.get_context("fork").Pool(2) as pool:
+            pool.map(_spin, [steps, steps])
+        ratios.append(2 * one / (time.perf_counter() - t0))
+    return float(np.median(ratios))
+
+
+def _free_gb() -> float:
+    """Memory not used by anything, page cache included (MemFree of /proc/meminfo), GB; 0 where not Linux."""
+    try:
+        rows = dict(line.split(":", 1) for line in Path("/proc/meminfo").read_text().splitlines())
+    except OSError:
+        return 0.0
+    return int(rows["MemFree"].split()[0]) / 1e6
 
 
 def _main_thread_runqueue() -> float:
@@ -159,8 +197,9 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
     """Wall time of the whole flow job on >= ``pairs`` pairs with 1 worker, 2 worker threads (what `dft
     flow` uses) and 2 spawned processes (what commands with GIL-bound units use), and the speed-ups.
 
-    Each run writes its 0.9 GB into a new folder, kept until the end as a user's labels are: new page cache,
-    which on the 2-core VM costs about as much as the labelling itself (the floor below pays it too)."""
+    Each run writes its 0.9 GB (400 pairs) into a new folder, deleted after the run: with the folders kept,
+    the runs after the first found the page cache full and paid the kernel's memory reclaim, which doubled
+    their CPU time on 1,200 pairs and decided the ratio by the order of the runs."""
     per_seq = root.num_frames(seq) - 1
     seqs = _copies(root, seq, math.ceil(pairs / per_seq))
     n_pairs = per_seq * len(seqs)
@@ -171,25 +210,32 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
     wall: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     cpu: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     ready: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
+    free: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     for r in range(repeats):
         for name, workers, threads in SCALING_RUNS:
             out = tmp / f"scaling_{workers}{threads}_{r}"
+            free[name].append(_free_gb())
             t0, c0, q0 = time.perf_counter(), _cpu_with_children(), _main_thread_runqueue()
             job = flow_job(root, out, FlowConfig(), seqs)
             run_job(dataclasses.replace(job, threads=threads), workers=workers)
             wall[name].append(time.perf_counter() - t0)
             cpu[name].append(_cpu_with_children() - c0)
             ready[name].append(wall[name][-1] - (_main_thread_runqueue() - q0))
+            shutil.rmtree(out)  # its page cache freed: every run starts with the same free memory
+            os.sync()
     print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s (timed below too)")
     one = float(np.median(wall["1 worker"]))
     for name, _, _ in SCALING_RUNS:
         w = float(np.median(wall[name]))
         print(f"{name:>22}: {w:5.2f} s wall, {one / w:.2f}x of 1 worker (target >= 1.6x); CPU s (this "
               f"process + its workers, start-up included) {np.median(cpu[name]):5.2f}; wall less this "
-              f"thread's wait for a CPU {np.median(ready[name]):5.2f} s (median of {repeats})")
+              f"thread's wait for a CPU {np.median(ready[name]):5.2f} s; free memory at the start "
+              f"{np.median(free[name]):.1f} GB (median of {repeats})")
     f1, f2 = floor_scaling(root, seqs, tmp)
     print(f"I/O floor alone (read both scans, write the npz): 1 process {f1:.2f} s, 2 processes {f2:.2f} s: "
           f"{f1 / f2:.2f}x, the most two workers can gain here")
+    print(f"pure-CPU loop alone, 2 processes against 1: {cpu_ceiling():.2f}x (median of 3), the cores' own "
+          "ceiling")
     print("load average (1, 5, 15 min) after the runs: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
           + f" on {os.cpu_count()} cores")
 
