@@ -1,5 +1,6 @@
 """Benchmark of the joint model on the synthetic val: in-box flow EPE3D against the `icp` flow source
-(the ratio model / icp, target < 1), detection AP and inference time per frame pair on this CPU.
+(the ratio model / icp, target < 1), detection AP and inference time per frame pair on this CPU: both
+frames encoded (the cache cleared), and in a stream of consecutive pairs (one new frame encoded a pair).
 
     .venv/bin/python benchmarks/bench_model.py ROOT --seqs 0010,0011 [--run DIR ...] [--max-pairs N]
 
@@ -22,6 +23,7 @@ from dft_bench.model.evaluate import AP_IOU, AP_IOU_LOOSE, evaluate_pairs
 from dft_bench.trackers import IcpFlow
 from dft_data.kitti.root import TrackingRoot
 from dft_data.kitti.splits import resolve_sequences
+from dft_data.kitti.velodyne import read_velodyne
 
 
 def time_pair(runner: ModelRunner, pairs: RootPairs, repeats: int) -> tuple[float, float, int]:
@@ -39,6 +41,20 @@ def time_pair(runner: ModelRunner, pairs: RootPairs, repeats: int) -> tuple[floa
         runner.flow(pair.points1, pair.points2)
         flow_only.append(time.perf_counter() - t0)
     return float(np.median(full)), float(np.median(flow_only)), int(pair.points1.shape[0])
+
+
+def time_stream(runner: ModelRunner, root: TrackingRoot, seq: str, pairs: int) -> tuple[float, int]:
+    """Seconds per frame pair of ``detect_and_flow`` over ``pairs`` consecutive pairs of ``seq``, as a
+    tracker runs it (the encoding of frame t kept for the next pair, so each new frame is encoded once;
+    the first pair, which encodes two frames, is left out), and the pairs timed."""
+    frames = root.scan_frames(seq)[: pairs + 2]
+    scans = [np.array(read_velodyne(root.velodyne_path(seq, f))) for f in frames]
+    runner.clear_cache()
+    runner.detect_and_flow(scans[0], scans[1])
+    t0 = time.perf_counter()
+    for a, b in zip(scans[1:-1], scans[2:], strict=True):
+        runner.detect_and_flow(a, b)
+    return (time.perf_counter() - t0) / max(1, len(scans) - 2), len(scans) - 2
 
 
 def main() -> None:
@@ -77,6 +93,9 @@ def main() -> None:
     full, flow_only, n = time_pair(runs[0][1], RootPairs(root, seqs, runs[0][1].cfg), args.repeats)
     print(f"inference per frame pair ({n} points in frame t-1), {runs[0][0]}:")
     print(f"  detect_and_flow {full:.2f} s, flow alone {flow_only:.2f} s (median of {args.repeats})")
+    per_pair, timed = time_stream(runs[0][1], root, seqs[0], 8)
+    print(f"  in a stream (sequence {seqs[0]}, frame t's encoding kept for the next pair, as trackers use "
+          f"it): {per_pair:.2f} s a pair (mean of {timed} pairs)")
 
 
 if __name__ == "__main__":
