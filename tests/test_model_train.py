@@ -3,6 +3,7 @@ training samples from pairs, and the `dft train` CLI on bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,11 +18,20 @@ from helpers import SMALL_MODEL as SMALL  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
 from dft_bench.model.config import Config, ModelConfig, TrainConfig  # noqa: E402
-from dft_bench.model.data import IGNORE, TrainingPair, build_training_pair, select_points  # noqa: E402
+from dft_bench.model.data import (  # noqa: E402
+    IGNORE,
+    RootPairs,
+    TrainingPair,
+    build_training_pair,
+    crop_fov,
+    in_fov,
+    select_points,
+)
 from dft_bench.model.heads import BOX_CODE, NUM_SEG  # noqa: E402
 from dft_bench.model.network import build_network  # noqa: E402
 from dft_bench.model.train import CHECKPOINT, LOSS_NAMES, WEIGHTS, train  # noqa: E402
 from dft_data.flow.labels import compute_flow  # noqa: E402
+from dft_data.flow.pairs import FramePair  # noqa: E402
 from dft_data.geometry import SE3, box_motion  # noqa: E402
 
 
@@ -109,6 +119,67 @@ def test_select_points_crops_and_thins_deterministically() -> None:
     idx = select_points(pts, cfg)
     assert len(idx) == 100 and np.all((pts[idx, 0] >= -40.0) & (pts[idx, 0] < 40.0))
     np.testing.assert_array_equal(idx, select_points(pts, cfg))
+
+
+def test_in_fov_known_azimuths() -> None:
+    # azimuths 0, 30, 44.9, 45.1, 90, 180, -44.9, -60 deg at 10 m
+    az = np.deg2rad([0.0, 30.0, 44.9, 45.1, 90.0, 180.0, -44.9, -60.0])
+    pts = np.c_[10 * np.cos(az), 10 * np.sin(az)]
+    assert in_fov(pts, 90.0).tolist() == [True, True, True, False, False, False, True, False]
+    assert in_fov(pts, 0.0).all() and in_fov(pts, 360.0).all()
+
+
+def test_select_points_reads_only_the_field_of_view() -> None:
+    pair = toy_pair(0)
+    cfg = ModelConfig(input_points=10**5, num_keypoints=50, point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0))
+    idx = select_points(pair.points1, dataclasses.replace(cfg, fov_deg=80.0))
+    az = np.degrees(np.arctan2(pair.points1[:, 1], pair.points1[:, 0]))
+    np.testing.assert_array_equal(idx, np.flatnonzero(np.abs(az) <= 40.0))
+    np.testing.assert_array_equal(select_points(pair.points1, cfg), np.arange(len(pair.points1)))
+
+
+def test_crop_fov_keeps_the_rows_of_frame_t_minus_1_together() -> None:
+    toy = toy_pair(1)
+    pair = FramePair(
+        toy.points1, toy.points2, toy.boxes1, toy.boxes2, np.arange(3), np.arange(3), toy.classes1,
+        toy.classes2, toy.flow, toy.valid, point_track_id=np.arange(len(toy.points1), dtype=np.int32),
+    )
+    out = crop_fov(pair, 60.0)
+    keep = np.flatnonzero(in_fov(toy.points1, 60.0))
+    assert 0 < len(keep) < len(toy.points1)
+    np.testing.assert_array_equal(out.point_track_id, keep)  # the ids name the original rows
+    np.testing.assert_array_equal(out.points1, toy.points1[keep])
+    np.testing.assert_array_equal(out.flow, toy.flow[keep])
+    np.testing.assert_array_equal(out.valid, toy.valid[keep])
+    np.testing.assert_array_equal(out.points2, toy.points2[in_fov(toy.points2, 60.0)])
+    np.testing.assert_array_equal(out.boxes1, pair.boxes1)  # boxes kept; the empty ones drop out later
+    assert crop_fov(pair, 0.0) is pair
+
+
+def test_training_samples_are_cropped_before_augmentation() -> None:
+    """A 180 deg flip about z after the crop: with the crop first, no point of the sample lies in the
+    wedge behind the sensor that the crop removed (the rotated wedge is the crop's mirror image)."""
+    from dft_data.augment.augmentor import PairAugmentor
+    from dft_data.augment.config import AugmentConfig, RandomRotation
+
+    toy = toy_pair(2)
+    pair = FramePair(toy.points1, toy.points2, toy.boxes1, toy.boxes2, np.arange(3), np.arange(3),
+                     toy.classes1, toy.classes2, toy.flow, toy.valid)
+    cfg = ModelConfig(input_points=100000, num_keypoints=50, fov_deg=90.0,
+                      point_range=(-40.0, -40.0, -3.0, 40.0, 40.0, 1.0))
+
+    class OnePair(RootPairs):
+        def __init__(self) -> None:
+            self.cfg, self.flow_dir = cfg, None
+            half_turn = AugmentConfig(steps=(RandomRotation(range_deg=(180.0, 180.0)),))
+            self.augmentor = PairAugmentor(half_turn, None)
+
+        def pair(self, index: int) -> FramePair:
+            return pair
+
+    s = OnePair().sample(0, np.random.default_rng(0))
+    # cropped to +-45 deg, rotated by 180 deg: every point left the wedge that select_points then keeps
+    assert s.points1.shape[0] == 0 and s.points2.shape[0] == 0
 
 
 @pytest.mark.parametrize("guidance", [True, False])

@@ -60,12 +60,17 @@ class ModelConfig:
     keypoint_ground_height (m): when > 0, key points are sampled only among the points more than this
     above the lowest point of their BEV cell (``keypoint_ground_cell`` m square), so that the ground
     does not take most of them (all points when fewer remain than key points); 0: FPS over all points.
+    fov_deg: when > 0, only the points within ``fov_deg / 2`` of azimuth of the lidar's x axis are read
+    (OpenPCDet's KITTI ``FOV_POINTS_ONLY``, calibration-free): KITTI labels only what the front camera
+    sees, so the objects beside the car are unlabelled, and training pairs are cropped to the same wedge
+    before augmentation rotates it; 0: the whole ``point_range``.
     """
 
     num_keypoints: int = 2048
     input_points: int = 16384
     keypoint_ground_height: float = 0.0
     keypoint_ground_cell: float = 2.0
+    fov_deg: float = 0.0
     point_range: tuple[float, ...] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     det_channels: int = 64
@@ -228,6 +233,7 @@ def validate(cfg: Config, path: Path) -> None:
         (m.guidance_eps > 0, "model.guidance_eps must be > 0"),
         (m.keypoint_ground_height >= 0, "model.keypoint_ground_height must be >= 0"),
         (m.keypoint_ground_cell > 0, "model.keypoint_ground_cell must be > 0"),
+        (0.0 <= m.fov_deg <= 360.0, "model.fov_deg must be in [0, 360]"),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
         (
             m.backbone.name in BACKBONES,

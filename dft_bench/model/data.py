@@ -25,12 +25,39 @@ IGNORE = -1
 """Segmentation label of points in boxes of other labelled types (Van, Truck, ...): not trained on."""
 
 
+def in_fov(points: NDArray[np.floating], fov_deg: float) -> NDArray[np.bool_]:
+    """(N,) bool: the points (N, >=2) lidar frame within ``fov_deg / 2`` of azimuth of the x axis (all
+    points when ``fov_deg`` is 0 or >= 360)."""
+    p = np.asarray(points)
+    if fov_deg <= 0.0 or fov_deg >= 360.0:
+        return np.ones(p.shape[0], dtype=bool)
+    azimuth = np.arctan2(p[:, 1].astype(np.float64), p[:, 0].astype(np.float64))
+    return np.abs(azimuth) <= np.deg2rad(fov_deg) / 2.0
+
+
+def crop_fov(pair: FramePair, fov_deg: float) -> FramePair:
+    """The pair with only the points of both frames in the field of view of :func:`in_fov` (frame t-1's
+    flow, valid flags and track ids with its points); boxes are kept, empty ones included."""
+    if fov_deg <= 0.0 or fov_deg >= 360.0:
+        return pair
+    k1, k2 = in_fov(pair.points1, fov_deg), in_fov(pair.points2, fov_deg)
+    track = pair.point_track_id
+    return pair.with_(
+        points1=pair.points1[k1],
+        points2=pair.points2[k2],
+        flow=pair.flow[k1],
+        valid=pair.valid[k1],
+        point_track_id=None if track is None else track[k1],
+    )
+
+
 def select_points(points: NDArray[np.floating], cfg: ModelConfig) -> NDArray[np.int64]:
-    """Indices of the points (N, >=3) the network reads: those inside ``cfg.point_range``, thinned to at
-    most ``cfg.input_points`` by a uniform stride over the scan order (deterministic, no RNG)."""
+    """Indices of the points (N, >=3) the network reads: those inside ``cfg.point_range`` and the field of
+    view ``cfg.fov_deg``, thinned to at most ``cfg.input_points`` by a uniform stride over the scan order
+    (deterministic, no RNG)."""
     p = np.asarray(points)[:, :3]
     lo, hi = np.asarray(cfg.point_range[:3]), np.asarray(cfg.point_range[3:])
-    inside = np.flatnonzero(np.all((p >= lo) & (p < hi), axis=1))
+    inside = np.flatnonzero(np.all((p >= lo) & (p < hi), axis=1) & in_fov(p, cfg.fov_deg))
     if inside.shape[0] > cfg.input_points:
         inside = inside[np.linspace(0, inside.shape[0] - 1, cfg.input_points).round().astype(np.int64)]
     return inside.astype(np.int64)
@@ -147,8 +174,9 @@ class RootPairs:
         return load_pair(self.root, seq, f, flow_dir=self.flow_dir)
 
     def sample(self, index: int, rng: np.random.Generator) -> TrainingPair:
-        """Training sample of pair ``index``, augmented with ``rng`` when an augmentor is set."""
-        pair = self.pair(index)
+        """Training sample of pair ``index``, cropped to the model's field of view, then augmented with
+        ``rng`` when an augmentor is set."""
+        pair = crop_fov(self.pair(index), self.cfg.fov_deg)
         if self.augmentor is not None:
             pair = self.augmentor.augment(pair, rng)
         return build_training_pair(pair, self.cfg)
