@@ -35,6 +35,7 @@ def test_missing_keys_take_defaults() -> None:
         ({"model": {"input_points": 10}}, "input_points"),
         ({"train": {"device": "tpu"}}, "device"),
         ({"model": {"backbone": {"name": "pvrcnn"}}}, "backbone"),
+        ({"model": {"fov_deg": -10.0}}, "fov_deg"),
     ],
 )
 def test_bad_config_names_the_file(tmp_path: Path, data: dict, message: str) -> None:
