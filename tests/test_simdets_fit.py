@@ -39,7 +39,7 @@ from dft_bench.detections.fit import (
     tail_persistence,
 )
 from dft_bench.detections.model import QUANTILE_LEVELS, AnchorOffset, DetectChain, DetectorModel
-from dft_bench.detections.simulator import Latent, _apply_errors, _Out, _simulate_track
+from dft_bench.detections.simulator import Latent, _apply_errors, _latent_params, _Out, _simulate_track
 from dft_data.errors import DftInputError
 from dft_data.kitti import (
     TrackingRoot,
@@ -529,7 +529,7 @@ def test_simulated_errors_change_smoothly_across_range_bins() -> None:
     cells = np.column_stack([bin_index(r, cm.range_edges), np.zeros((len(r), 2), dtype=np.int64)])
     out = _Out()
     _simulate_track(np.random.default_rng(0), cm, "Car", np.arange(len(r)), boxes, cells,
-                    lambda i, cont, age: 1.0, 0.0, out)
+                    lambda i, cont, age: 1.0, 0.0, _latent_params(cm), out)
     e, flip = box_errors(boxes, np.asarray(out.boxes))
     assert not flip.any()
     np.testing.assert_allclose(e[:, 1], 1.0 - 2.0 * (r - 15.0) / 10.0, atol=1e-6)

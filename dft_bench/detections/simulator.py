@@ -112,9 +112,11 @@ def _simulate_track(
     cells: NDArray[np.int64],
     p_hit: Callable[[int, bool, int], float],  # row, continues the previous frame, run age (fit.run_age)
     hidden: float,
+    latent: tuple[NDArray[np.float64], NDArray[np.float64]],
     out: _Out,
 ) -> None:
-    """One labelled track (rows sorted by frame): chain, errors, flips and scores."""
+    """One labelled track (rows sorted by frame): chain, errors, flips and scores; ``latent`` is the class's
+    :func:`_latent_params`."""
     n = len(frames)
     u = rng.random((n, 2))
     eps = rng.standard_normal((n, 2, 9))
@@ -122,13 +124,11 @@ def _simulate_track(
         return
     err_q = np.asarray(cm.errors.quantiles)
     score_q = np.asarray(cm.score.quantiles)
-    memory = np.vstack([cm.errors.memory, [cm.score.memory], [cm.errors.scale_memory]])
+    memory, mix = latent
     sigma = cm.errors.scale_sigma
     rbin = cells[:, 0]
     qbin = quality_bin(cells[:, 0], cells[:, 1], cells[:, 2], two_faces(boxes))
     err_rows = row_quantiles(err_q, qbin % QUALITY_LEVELS, np.hypot(boxes[:, 0], boxes[:, 1]), cm.range_edges)
-    mix = np.eye(len(memory))
-    mix[:7, :7] = innovation_correlation(np.asarray(cm.errors.correlation), memory[:7])
     lat = Latent(memory, eps[0], mix)
     det = flip = False
     age = 0
@@ -159,6 +159,16 @@ def _simulate_track(
             )
 
 
+def _latent_params(cm: ClassModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Memories (9, 3) of a track's latents (7 error components, the score, the copula's scale) and the
+    correlation (9, 9) of their innovations (:func:`dft_bench.detections.latent.innovation_correlation` for
+    the error components, none for the others): one class's, the same for all its tracks."""
+    memory = np.vstack([cm.errors.memory, [cm.score.memory], [cm.errors.scale_memory]])
+    mix = np.eye(len(memory))
+    mix[:7, :7] = innovation_correlation(np.asarray(cm.errors.correlation), memory[:7])
+    return memory, mix
+
+
 def _class_tracks(
     seed: int,
     seq: str,
@@ -176,6 +186,7 @@ def _class_tracks(
     first, stay, rec = (conditional_logit(np.asarray(t), sk) for t, sk in zip(tables, load, strict=True))
     factor = np.asarray(ch.points_factor) if (n_points is not None and ch.points_factor) else None
     miss_f, rec_f = np.asarray(ch.miss_age_factor), np.asarray(ch.recover_age_factor)
+    latent = _latent_params(cm)
     for stream, types in ((0, (cls,)), (1, cm.neighbour.types)):
         sel = np.nonzero(labels["type"].isin(list(types)).to_numpy())[0]
         if len(sel) == 0:
@@ -216,7 +227,7 @@ def _class_tracks(
 
             near = int(cells[:, 0].min())
             hidden = float(ch.p_hidden[near]) if stream == 0 else 0.0
-            _simulate_track(rng, cm, cls, fr, b, cells, p_hit, hidden, out)
+            _simulate_track(rng, cm, cls, fr, b, cells, p_hit, hidden, latent, out)
 
 
 def structure_points(points: NDArray[np.float32], gt_boxes: NDArray[np.float64]) -> NDArray[np.float64]:
