@@ -22,6 +22,7 @@ from dft_data.geometry import (
     giou_3d,
     grow_boxes,
     iou_3d,
+    kernel_points,
     lidar_to_camera_boxes,
     points_in_boxes,
     points_in_boxes_mask,
@@ -312,3 +313,16 @@ def test_grow_boxes_grows_length_and_width_only() -> None:
     assert points_in_boxes(beside, grown)[0] == 0 and points_in_boxes(beside, boxes)[0] == -1
     assert points_in_boxes(below, grown)[0] == -1
     assert grow_boxes(np.zeros((0, 7)), 0.1).shape == (0, 7)
+
+
+def test_kernel_points_pass_float_scans_through_and_copy_the_rest() -> None:
+    scan = np.arange(24, dtype=np.float32).reshape(6, 4)
+    assert kernel_points(scan) is scan  # a float32 (N, 4) scan: no copy
+    wide = scan.astype(np.float64)
+    assert kernel_points(wide) is wide
+    for other in (scan[::2], scan.astype(np.int32), scan.T.copy().T):  # strided, integer, Fortran order
+        got = kernel_points(other)
+        assert got.dtype == np.float64 and got.flags.c_contiguous and got.shape == (len(other), 3)
+        np.testing.assert_array_equal(got, np.asarray(other, dtype=np.float64)[:, :3])
+    with pytest.raises(ValueError, match="points must be"):
+        kernel_points(scan[:, :2])

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dft_data.flow.constants import DEFAULT_BOX_MARGIN, METHODS
-from dft_data.geometry import SE3, as_boxes, box_motions, points_in_boxes
+from dft_data.geometry import SE3, as_boxes, box_motions, kernel_points, points_in_boxes
 
 Method = Literal["transformation", "translation"]
 
@@ -97,12 +97,7 @@ def compute_flow(
     """
     if method not in METHODS:
         raise ValueError(f"unknown flow method {method!r}; expected one of {METHODS}")
-    p = np.asarray(points_tm1)
-    if p.ndim != 2 or p.shape[1] < 3:
-        raise ValueError(f"points must be (N, >=3), got {p.shape}")
-    if p.dtype not in (np.float32, np.float64) or not p.flags.c_contiguous:
-        p = np.ascontiguousarray(p[:, :3], dtype=np.float64)
-    # a float32 scan (N, 4) is read as it is, no copy: each value widens exactly to float64 in the kernels
+    p = kernel_points(points_tm1)
     n = p.shape[0]
     b0 = as_boxes(boxes_tm1) if len(boxes_tm1) else np.zeros((0, 7))
     b1 = as_boxes(boxes_t) if len(boxes_t) else np.zeros((0, 7))
@@ -168,18 +163,15 @@ def label_points(
 ) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int32]]:
     """Flow (N, 3) float32, valid (N,) and track id (N,) int32 of points (N, >=3) from their box index.
 
-    points: float32 or float64, x y z read (a C-contiguous array of either is not copied; float32 values
-    widen exactly to float64); idx: (N,) box of each point, -1 background; rot (M+1, 3, 3) / trans
-    (M+1, 3): ``p~ = R p + t`` per box, the last row the background's; row_valid: (M+1,) whether that
-    motion is known; ids: (M,) track ids; excluded: (N,) points forced invalid. Flow is ``p~ - p``, 0
-    where invalid. One numba pass (a BLAS (N, 3) x (3, 3) product is slow and threads badly);
+    points: x y z read, as :func:`dft_data.geometry.kernel_points` gives them; idx: (N,) box of each point,
+    -1 background; rot (M+1, 3, 3) / trans (M+1, 3): ``p~ = R p + t`` per box, the last row the
+    background's; row_valid: (M+1,) whether that motion is known; ids: (M,) track ids; excluded: (N,)
+    points forced invalid. Flow is ``p~ - p``, 0 where invalid. One numba pass (a BLAS (N, 3) x (3, 3)
+    product is slow and threads badly);
     :func:`label_points_reference` is the numpy version.
     """
-    p = np.asarray(points)
-    if p.dtype not in (np.float32, np.float64) or not p.flags.c_contiguous:
-        p = np.ascontiguousarray(p[:, :3], dtype=np.float64)
     return _label_points_kernel(
-        p, np.ascontiguousarray(idx, dtype=np.int32),
+        kernel_points(points), np.ascontiguousarray(idx, dtype=np.int32),
         np.ascontiguousarray(rot, dtype=np.float64), np.ascontiguousarray(trans, dtype=np.float64),
         np.ascontiguousarray(row_valid, dtype=np.bool_), np.ascontiguousarray(ids, dtype=np.int64),
         np.ascontiguousarray(excluded, dtype=np.bool_),

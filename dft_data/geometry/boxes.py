@@ -37,6 +37,18 @@ def as_boxes(boxes: NDArray[np.floating]) -> NDArray[np.float64]:
     return b
 
 
+def kernel_points(points: NDArray[np.floating]) -> NDArray[np.floating]:
+    """Points (N, >=3) as the numba kernels read them (x, y, z only): a C-contiguous float32 or float64
+    array as it is (a float32 scan is not copied; each value widens exactly to float64 in the kernels),
+    anything else as a float64 copy of x, y, z. Other shapes raise ValueError."""
+    p = np.asarray(points)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points must be (N, >=3), got {p.shape}")
+    if p.dtype not in (np.float32, np.float64) or not p.flags.c_contiguous:
+        p = np.ascontiguousarray(p[:, :3], dtype=np.float64)
+    return p
+
+
 def grow_boxes(boxes: NDArray[np.floating], margin: float) -> NDArray[np.float64]:
     """Boxes (M, 7) with length and width grown by ``margin`` (m) on each side, height unchanged.
 
@@ -178,12 +190,7 @@ def points_in_boxes(
     is inside (``|local| <= half extent``, the grown one). A point inside several boxes goes to the one
     it is deepest in: the smallest ``max(|lx|/hl, |ly|/hw, |lz|/hh)``, ties to the lower box index.
     """
-    pts = np.asarray(points)
-    if pts.ndim != 2 or pts.shape[1] < 3:
-        raise ValueError(f"points must be (N, >=3), got {pts.shape}")
-    if pts.dtype not in (np.float32, np.float64) or not pts.flags.c_contiguous:
-        pts = np.ascontiguousarray(pts, dtype=np.float64)
-    # float32 scans are read as they are (no copy); each value widens exactly to float64 in the kernel.
+    pts = kernel_points(points)
     b = np.ascontiguousarray(as_boxes(boxes)) if len(boxes) else np.zeros((0, 7))
     if pts.shape[0] == 0 or b.shape[0] == 0:
         return np.full(pts.shape[0], -1, dtype=np.int32)
