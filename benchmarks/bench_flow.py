@@ -122,6 +122,13 @@ def _floor_unit(work: tuple[PairJob, str, str]) -> None:
     _floor(job, scan_t, Path(out))
 
 
+def _drop(folder: Path) -> None:
+    """Delete a timed run's output and sync, so the next run starts with the same free memory and no dirty
+    page cache (its files' page cache is freed with them)."""
+    shutil.rmtree(folder)
+    os.sync()
+
+
 def floor_scaling(root: TrackingRoot, seqs: list[str], tmp: Path) -> tuple[float, float]:
     """Wall time of the I/O floor of every pair of ``seqs`` in this process and on two forked processes:
     what two workers can gain at best on this machine's memory and file system. Each timing writes new
@@ -135,14 +142,12 @@ def floor_scaling(root: TrackingRoot, seqs: list[str], tmp: Path) -> tuple[float
 
     for w in work(tmp / "floor_warm"):  # the scans' page cache warm for both timings
         _floor_unit(w)
-    shutil.rmtree(tmp / "floor_warm")
-    os.sync()
+    _drop(tmp / "floor_warm")
     t0 = time.perf_counter()
     for w in work(tmp / "floor_one"):
         _floor_unit(w)
     one = time.perf_counter() - t0
-    shutil.rmtree(tmp / "floor_one")
-    os.sync()
+    _drop(tmp / "floor_one")
     t0 = time.perf_counter()
     with multiprocessing.get_context("fork").Pool(2) as pool:
         list(pool.imap_unordered(_floor_unit, work(tmp / "floor_two"), chunksize=8))
@@ -221,8 +226,7 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
             wall[name].append(time.perf_counter() - t0)
             cpu[name].append(_cpu_with_children() - c0)
             ready[name].append(wall[name][-1] - (_main_thread_runqueue() - q0))
-            shutil.rmtree(out)  # its page cache freed: every run starts with the same free memory
-            os.sync()
+            _drop(out)
     print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s (timed below too)")
     one = float(np.median(wall["1 worker"]))
     for name, _, _ in SCALING_RUNS:

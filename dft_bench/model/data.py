@@ -25,11 +25,16 @@ IGNORE = -1
 """Segmentation label of points in boxes of other labelled types (Van, Truck, ...): not trained on."""
 
 
+def _crops(fov_deg: float) -> bool:
+    """Whether a field of view of ``fov_deg`` removes anything (0 is off, 360 or more the whole circle)."""
+    return 0.0 < fov_deg < 360.0
+
+
 def in_fov(points: NDArray[np.floating], fov_deg: float) -> NDArray[np.bool_]:
     """(N,) bool: the points (N, >=2) lidar frame within ``fov_deg / 2`` of azimuth of the x axis (all
     points when ``fov_deg`` is 0 or >= 360)."""
     p = np.asarray(points)
-    if fov_deg <= 0.0 or fov_deg >= 360.0:
+    if not _crops(fov_deg):
         return np.ones(p.shape[0], dtype=bool)
     azimuth = np.arctan2(p[:, 1].astype(np.float64), p[:, 0].astype(np.float64))
     return np.abs(azimuth) <= np.deg2rad(fov_deg) / 2.0
@@ -38,7 +43,7 @@ def in_fov(points: NDArray[np.floating], fov_deg: float) -> NDArray[np.bool_]:
 def crop_fov(pair: FramePair, fov_deg: float) -> FramePair:
     """The pair with only the points of both frames in the field of view of :func:`in_fov` (frame t-1's
     flow, valid flags and track ids with its points); boxes are kept, empty ones included."""
-    if fov_deg <= 0.0 or fov_deg >= 360.0:
+    if not _crops(fov_deg):
         return pair
     k1, k2 = in_fov(pair.points1, fov_deg), in_fov(pair.points2, fov_deg)
     track = pair.point_track_id
