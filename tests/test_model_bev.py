@@ -326,3 +326,40 @@ def test_a_run_from_before_the_centre_head_resumes(tmp_path: Path) -> None:
 def test_pillar_grid_is_whole_cells_of_the_output_stride() -> None:
     g = BevGrid.from_range(PILLAR.point_range, 0.5)
     assert g.nx % (2 * OUT_STRIDE) == 0 and g.out_shape == (32, 32)
+
+
+THINNED = replace(PILLAR, input_points=400, bev_points=2000)
+
+
+def test_bev_points_must_not_thin_more_than_the_input_points(tmp_path: Path) -> None:
+    with pytest.raises(DftInputError, match="bev_points"):
+        config_from_dict({"model": {"input_points": 4096, "bev_points": 1000}}, tmp_path / "c.json")
+    cfg = config_from_dict({"model": {"input_points": 4096, "bev_points": 0}}, tmp_path / "c.json")
+    assert cfg.model.bev_points == 0
+
+
+def test_bev_points_give_the_pillar_encoder_the_whole_scan() -> None:
+    pair = _pair(0)
+    s = build_training_pair(pair, THINNED)
+    assert s.points1.shape == (400, 4) and s.seg1.shape == (400,)
+    np.testing.assert_array_equal(s.bev_points1, pair.points1)  # all 1300 points lie in the range
+    np.testing.assert_array_equal(s.bev_points2, pair.points2)
+    assert s.box_points1.tolist() == [300]  # the car's points that the BEV map sees, not the 400's
+    off = build_training_pair(pair, replace(THINNED, bev_points=0))
+    assert off.bev_points1 is off.points1 and 0 < off.box_points1[0] < 300
+
+
+def test_the_centre_head_reads_the_bev_points() -> None:
+    pair = _pair(0)
+    s = build_training_pair(pair, THINNED)
+    net = build_network(THINNED).eval()
+    x, bev = torch.from_numpy(s.points1), torch.from_numpy(s.bev_points1)
+    with torch.inference_mode():
+        e = net.encode(x, bev)
+        heatmap, _ = net.center_head(net.backbone.bev_map(bev))
+        thinned = net.encode(x)
+    torch.testing.assert_close(e.heatmap, heatmap, rtol=0, atol=0)
+    assert not torch.equal(e.heatmap, thinned.heatmap)
+    torch.testing.assert_close(e.keypoints, thinned.keypoints, rtol=0, atol=0)  # key points: the 400
+    _, runner_enc = ModelRunner(net, "cpu")._encode(pair.points1)
+    torch.testing.assert_close(runner_enc.heatmap, heatmap, rtol=0, atol=0)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from dft_bench.model.bev import decode_centers, rotated_nms
 from dft_bench.model.checkpoint import one_line, read_state
 from dft_bench.model.config import CLASSES, Config, config_from_dict
-from dft_bench.model.data import select_points
+from dft_bench.model.data import bev_input, select_points
 from dft_bench.model.heads import MEAN_SIZES, vote_and_nms
 from dft_bench.model.network import DetFlowNet, FrameEncoding, build_network
 from dft_data.errors import DftInputError
@@ -51,11 +51,11 @@ def _as_scan(points: NDArray[np.floating], what: str) -> NDArray[np.float32]:
 class ModelRunner:
     """Runs a trained :class:`DetFlowNet` on numpy scans (N, 4) float32 in the lidar frame.
 
-    The network reads the points of ``cfg.point_range`` (thinned to ``cfg.input_points``); flow is
-    interpolated from its key points to every point given. ``run_config`` is the whole run's config
-    (model and training) when loaded from files. The encodings of the last few scans are kept
-    (keyed by a hash of the points read), so ``detect(scan_t)`` after ``flow(scan_tm1, scan_t)`` does not
-    run the backbone again.
+    The network reads the points of ``cfg.point_range`` (thinned to ``cfg.input_points``, and to
+    ``cfg.bev_points`` for the pillar encoder when set); flow is interpolated from its key points to every
+    point given. ``run_config`` is the whole run's config (model and training) when loaded from files. The
+    encodings of the last few scans are kept (keyed by a hash of the points read), so ``detect(scan_t)``
+    after ``flow(scan_tm1, scan_t)`` does not run the backbone again.
     """
 
     def __init__(
@@ -72,18 +72,22 @@ class ModelRunner:
         self._cache.clear()
 
     def _encode(self, points: NDArray[np.float32]) -> tuple[torch.Tensor, FrameEncoding]:
-        sel = points[select_points(points, self.cfg)]
+        sel = np.ascontiguousarray(points[select_points(points, self.cfg)])
         if sel.shape[0] < max(self.cfg.cost_k, self.cfg.flow_k, self.cfg.interp_k):
             raise ValueError(
                 f"only {sel.shape[0]} points inside the model's point range {self.cfg.point_range}"
             )
-        key = hashlib.blake2b(np.ascontiguousarray(sel).tobytes(), digest_size=16).digest()
+        bev = bev_input(points, sel, self.cfg)
+        digest = hashlib.blake2b(sel.tobytes(), digest_size=16)
+        if bev is not sel:
+            digest.update(bev.tobytes())
+        key = digest.digest()
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        x = torch.from_numpy(np.ascontiguousarray(sel)).to(self.device)
+        x = torch.from_numpy(sel).to(self.device)
         with torch.inference_mode():
-            enc = self.model.encode(x)
+            enc = self.model.encode(x, None if bev is sel else torch.from_numpy(bev).to(self.device))
         self._cache[key] = (x, enc)
         if len(self._cache) > _CACHE_SIZE:
             self._cache.popitem(last=False)

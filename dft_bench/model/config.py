@@ -64,6 +64,10 @@ class ModelConfig:
     (OpenPCDet's KITTI ``FOV_POINTS_ONLY``, calibration-free): KITTI labels only what the front camera
     sees, so the objects beside the car are unlabelled, and training pairs are cropped to the same wedge
     before augmentation rotates it; 0: the whole ``point_range``.
+    bev_points: with the ``pillar_vsa`` backbone, the points its pillar encoder reads: 0, the input points;
+    else up to this many points of the range and view (thinned by the same stride rule), so that the BEV
+    map sees the scan at full density (PV-RCNN's voxel CNN reads every point) while the key points and
+    the set abstraction keep ``input_points``.
     """
 
     num_keypoints: int = 2048
@@ -71,6 +75,7 @@ class ModelConfig:
     keypoint_ground_height: float = 0.0
     keypoint_ground_cell: float = 2.0
     fov_deg: float = 0.0
+    bev_points: int = 0
     point_range: tuple[float, ...] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     det_channels: int = 64
@@ -234,6 +239,10 @@ def validate(cfg: Config, path: Path) -> None:
         (m.keypoint_ground_height >= 0, "model.keypoint_ground_height must be >= 0"),
         (m.keypoint_ground_cell > 0, "model.keypoint_ground_cell must be > 0"),
         (0.0 <= m.fov_deg <= 360.0, "model.fov_deg must be in [0, 360]"),
+        (
+            m.bev_points == 0 or m.bev_points >= m.input_points,
+            "model.bev_points must be 0 (the input points) or >= model.input_points",
+        ),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
         (
             m.backbone.name in BACKBONES,

@@ -56,16 +56,43 @@ def crop_fov(pair: FramePair, fov_deg: float) -> FramePair:
     )
 
 
-def select_points(points: NDArray[np.floating], cfg: ModelConfig) -> NDArray[np.int64]:
+def select_points(
+    points: NDArray[np.floating], cfg: ModelConfig, limit: int | None = None
+) -> NDArray[np.int64]:
     """Indices of the points (N, >=3) the network reads: those inside ``cfg.point_range`` and the field of
-    view ``cfg.fov_deg``, thinned to at most ``cfg.input_points`` by a uniform stride over the scan order
-    (deterministic, no RNG)."""
+    view ``cfg.fov_deg``, thinned to at most ``limit`` (default ``cfg.input_points``) by a uniform stride
+    over the scan order (deterministic, no RNG)."""
+    most = cfg.input_points if limit is None else limit
     p = np.asarray(points)[:, :3]
     lo, hi = np.asarray(cfg.point_range[:3]), np.asarray(cfg.point_range[3:])
     inside = np.flatnonzero(np.all((p >= lo) & (p < hi), axis=1) & in_fov(p, cfg.fov_deg))
-    if inside.shape[0] > cfg.input_points:
-        inside = inside[np.linspace(0, inside.shape[0] - 1, cfg.input_points).round().astype(np.int64)]
+    if inside.shape[0] > most:
+        inside = inside[np.linspace(0, inside.shape[0] - 1, most).round().astype(np.int64)]
     return inside.astype(np.int64)
+
+
+def bev_input(
+    points: NDArray[np.floating], inputs: NDArray[np.float32], cfg: ModelConfig
+) -> NDArray[np.float32]:
+    """The points (B, 4) float32 the pillar encoder reads from the scan ``points`` (N, 4): ``inputs`` (the
+    network's input points, the same array) when ``cfg.bev_points`` is 0, else the scan's
+    :func:`select_points` thinned to ``cfg.bev_points``."""
+    if cfg.bev_points == 0:
+        return inputs
+    index = select_points(points, cfg, cfg.bev_points)
+    return np.ascontiguousarray(np.asarray(points, dtype=np.float32)[index])
+
+
+def _box_index(
+    points: NDArray[np.floating], boxes: NDArray[np.floating], classes: NDArray[np.str_]
+) -> NDArray[np.int32]:
+    """Index (N,) into the boxes (M, 7) that are not DontCare of the box holding each point (N, >=3), -1
+    for none; the flow labels' margin."""
+    keep = np.asarray(classes).astype(str) != "DontCare"
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep]
+    if b.shape[0] == 0:
+        return np.full(np.asarray(points).shape[0], -1, dtype=np.int32)
+    return points_in_boxes(np.asarray(points)[:, :3].astype(np.float64), b, DEFAULT_BOX_MARGIN)
 
 
 def point_labels(
@@ -82,10 +109,7 @@ def point_labels(
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep]
     cls = cls[keep]
     n = np.asarray(points).shape[0]
-    box_index = np.full(n, -1, dtype=np.int32)
-    if b.shape[0]:
-        xyz = np.asarray(points)[:, :3].astype(np.float64)
-        box_index = points_in_boxes(xyz, b, DEFAULT_BOX_MARGIN)
+    box_index = _box_index(points, boxes, classes)
     code = np.array([CLASSES.index(c) + 1 if c in CLASSES else IGNORE for c in cls], dtype=np.int64)
     seg = np.where(box_index >= 0, code[np.maximum(box_index, 0)] if b.shape[0] else 0, 0).astype(np.int64)
     point_boxes = np.zeros((n, 7), dtype=np.float32)
@@ -102,7 +126,9 @@ class TrainingPair:
     segmentation labels; point_boxes1 (N1, 7) / point_boxes2 (N2, 7) float32 boxes holding the points;
     flow (N1, 3) float32 labels; inbox (N1,) bool: in an object box with a valid flow (the mask of eq. 8);
     boxes1 (M1, 7) / classes1 (M1,) and boxes2 / classes2: the frames' object boxes of CLASSES;
-    box_points1 (M1,) / box_points2 (M2,): how many of the input points each of those boxes holds.
+    box_points1 (M1,) / box_points2 (M2,): how many of the pillar encoder's points each of those boxes
+    holds; bev_points1 (B1, 4) / bev_points2 (B2, 4) float32: those points (:func:`bev_input`; the input
+    points themselves when ``bev_points`` is 0).
     """
 
     points1: NDArray[np.float32]
@@ -119,6 +145,8 @@ class TrainingPair:
     classes2: NDArray[np.str_]
     box_points1: NDArray[np.int64]
     box_points2: NDArray[np.int64]
+    bev_points1: NDArray[np.float32]
+    bev_points2: NDArray[np.float32]
 
 
 def _class_boxes(
@@ -140,8 +168,12 @@ def build_training_pair(pair: FramePair, cfg: ModelConfig) -> TrainingPair:
     inbox = (idx1 >= 0) & np.asarray(pair.valid, dtype=bool)[s1]
     b1, c1 = _class_boxes(pair.boxes1, pair.classes1)
     b2, c2 = _class_boxes(pair.boxes2, pair.classes2)
+    bev1, bev2 = bev_input(pair.points1, p1, cfg), bev_input(pair.points2, p2, cfg)
+    if bev1 is not p1:
+        idx1 = _box_index(bev1, pair.boxes1, pair.classes1)
+        idx2 = _box_index(bev2, pair.boxes2, pair.classes2)
     n1, n2 = _class_box_points(idx1, pair.classes1), _class_box_points(idx2, pair.classes2)
-    return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2, n1, n2)
+    return TrainingPair(p1, p2, seg1, seg2, pb1, pb2, flow, inbox, b1, c1, b2, c2, n1, n2, bev1, bev2)
 
 
 def _class_box_points(box_index: NDArray[np.int32], classes: NDArray[np.str_]) -> NDArray[np.int64]:

@@ -82,13 +82,15 @@ class DetFlowNet(nn.Module):
             cfg.flow_mlp_channels,
         )
 
-    def encode(self, points: Tensor) -> FrameEncoding:
-        """points (N, 4) x y z reflectance of one frame -> its :class:`FrameEncoding`."""
+    def encode(self, points: Tensor, bev_points: Tensor | None = None) -> FrameEncoding:
+        """points (N, 4) x y z reflectance of one frame -> its :class:`FrameEncoding`; with the pillar
+        backbone, ``bev_points`` (B, 4) of the same frame are what its pillar encoder reads (default
+        ``points``)."""
         idx = self.keypoint_index(points[:, :3])
         kp = points[idx, :3]
         heatmap = center_codes = None
         if self.center_head is not None:
-            bev = self.backbone.bev_map(points)
+            bev = self.backbone.bev_map(points if bev_points is None else bev_points)
             features = self.backbone.gather(points, kp, bev)
             heatmap, center_codes = self.center_head(bev)
         else:
@@ -127,9 +129,15 @@ class DetFlowNet(nn.Module):
         )
         return self.flow_calc(e1.keypoints, torch.cat([cost, e1.flow_features], dim=1))
 
-    def forward(self, points1: Tensor, points2: Tensor) -> tuple[FrameEncoding, FrameEncoding, Tensor]:
-        """Both frames' encodings and the key-point flow of frame t-1."""
-        e1, e2 = self.encode(points1), self.encode(points2)
+    def forward(
+        self,
+        points1: Tensor,
+        points2: Tensor,
+        bev_points1: Tensor | None = None,
+        bev_points2: Tensor | None = None,
+    ) -> tuple[FrameEncoding, FrameEncoding, Tensor]:
+        """Both frames' encodings (:meth:`encode`) and the key-point flow of frame t-1."""
+        e1, e2 = self.encode(points1, bev_points1), self.encode(points2, bev_points2)
         return e1, e2, self.keypoint_flow(e1, e2)
 
     def dense_flow(self, points1: Tensor, e1: FrameEncoding, keypoint_flow: Tensor) -> Tensor:

@@ -88,6 +88,8 @@ def sample_tensors(sample: TrainingPair, device: torch.device) -> dict[str, Tens
     return objects | {
         "points1": torch.from_numpy(sample.points1).to(device),
         "points2": torch.from_numpy(sample.points2).to(device),
+        "bev_points1": torch.from_numpy(sample.bev_points1).to(device),
+        "bev_points2": torch.from_numpy(sample.bev_points2).to(device),
         "seg1": torch.from_numpy(sample.seg1).to(device),
         "seg2": torch.from_numpy(sample.seg2).to(device),
         "point_boxes1": torch.from_numpy(sample.point_boxes1).to(device),
@@ -101,7 +103,7 @@ def pair_losses(model: DetFlowNet, batch: dict[str, Tensor], cfg: Config) -> dic
     """Losses of one pair: segmentation and box regression on both frames' key points, the in-box flow
     RMSE on frame t-1's key points, the centre head's weighted heatmap + box-code loss on both frames
     (0 without one), and the weighted total."""
-    e1, e2, flow = model(batch["points1"], batch["points2"])
+    e1, e2, flow = model(batch["points1"], batch["points2"], batch["bev_points1"], batch["bev_points2"])
     t = cfg.train
     seg = box = center = torch.zeros((), device=flow.device)
     for e, n in ((e1, "1"), (e2, "2")):
