@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_flow.py [--frames 20] [--copies 4] [--seed 0] [--repeats 3]
     .venv/bin/python benchmarks/bench_flow.py --root ROOT [--seq 0000]
     .venv/bin/python benchmarks/bench_flow.py --margin-study [--frames 20]
-    .venv/bin/python benchmarks/bench_flow.py --workers-scaling [--pairs 400] [--repeats 3]
+    .venv/bin/python benchmarks/bench_flow.py --workers-scaling [--pairs 400] [--repeats 3] [--system-malloc]
 
 Without --root a synthetic root (one sequence, HDL-64E-like scans of ~120k points) is made in a temporary
 folder. The floor of a pair is reading both scans (fully, not just mapping them) and writing an npz of the
@@ -16,8 +16,9 @@ flow --workers 2` uses) and 2 spawned processes (the pool of commands whose unit
 alternating, each run from the same state (the previous run's output deleted, its page cache freed, and
 synced), and prints the medians, the ratios (target >= 1.6x), the CPU seconds, the wall time less the
 main thread's wait for a CPU (Linux schedstat: a figure that a busy machine inflates less), the free
-memory, two ceilings (the I/O floor and a pure-CPU loop on 2 processes) and the load average (the ratio
-needs two idle cores).
+memory, the minor page faults, two ceilings (the I/O floor and a pure-CPU loop on 2 processes) and the load
+average (the ratio needs two idle cores). Every mode sets glibc malloc's thresholds as `dft` does at start
+(:mod:`dft_data.memory`) unless --system-malloc.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import dataclasses
 import math
 import multiprocessing
 import os
+import resource
 import shutil
 import tempfile
 import threading
@@ -44,6 +46,7 @@ from dft_data.jobs import run_job
 from dft_data.kitti.labels import labels_to_lidar_boxes
 from dft_data.kitti.root import ObjectRoot, TrackingRoot
 from dft_data.kitti.velodyne import read_velodyne
+from dft_data.memory import retain_freed_memory
 
 KITTI_OBJECT = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_object_samples"
 
@@ -115,6 +118,11 @@ def bench_speed(root: TrackingRoot, seq: str, repeats: int, copies: int, tmp: Pa
 def _cpu_with_children() -> float:
     t = os.times()
     return t.user + t.system + t.children_user + t.children_system
+
+
+def _faults_with_children() -> int:
+    """Minor page faults of this process and its finished children so far."""
+    return sum(resource.getrusage(who).ru_minflt for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
 
 
 def _floor_unit(work: tuple[PairJob, str, str]) -> None:
@@ -216,15 +224,18 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
     cpu: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     ready: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     free: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
+    faults: dict[str, list[float]] = {name: [] for name, _, _ in SCALING_RUNS}
     for r in range(repeats):
         for name, workers, threads in SCALING_RUNS:
             out = tmp / f"scaling_{workers}{threads}_{r}"
             free[name].append(_free_gb())
             t0, c0, q0 = time.perf_counter(), _cpu_with_children(), _main_thread_runqueue()
+            f0 = _faults_with_children()
             job = flow_job(root, out, FlowConfig(), seqs)
             run_job(dataclasses.replace(job, threads=threads), workers=workers)
             wall[name].append(time.perf_counter() - t0)
             cpu[name].append(_cpu_with_children() - c0)
+            faults[name].append(_faults_with_children() - f0)
             ready[name].append(wall[name][-1] - (_main_thread_runqueue() - q0))
             _drop(out)
     print(f"{n_pairs} pairs ({len(seqs)} sequences); planning in the parent {plan_s:.2f} s (timed below too)")
@@ -233,8 +244,9 @@ def workers_scaling(root: TrackingRoot, seq: str, pairs: int, repeats: int, tmp:
         w = float(np.median(wall[name]))
         print(f"{name:>22}: {w:5.2f} s wall, {one / w:.2f}x of 1 worker (target >= 1.6x); CPU s (this "
               f"process + its workers, start-up included) {np.median(cpu[name]):5.2f}; wall less this "
-              f"thread's wait for a CPU {np.median(ready[name]):5.2f} s; free memory at the start "
-              f"{np.median(free[name]):.1f} GB (median of {repeats})")
+              f"thread's wait for a CPU {np.median(ready[name]):5.2f} s; minor page faults "
+              f"{np.median(faults[name]):,.0f}; free memory at the start {np.median(free[name]):.1f} GB "
+              f"(median of {repeats})")
     f1, f2 = floor_scaling(root, seqs, tmp)
     print(f"I/O floor alone (read both scans, write the npz): 1 process {f1:.2f} s, 2 processes {f2:.2f} s: "
           f"{f1 / f2:.2f}x, the most two workers can gain here")
@@ -326,7 +338,11 @@ def main() -> None:
     ap.add_argument("--margin-study", action="store_true", help="the box-margin measurement instead")
     ap.add_argument("--workers-scaling", action="store_true", help="1 vs 2 workers on --pairs pairs instead")
     ap.add_argument("--pairs", type=int, default=400, help="--workers-scaling: at least this many pairs")
+    ap.add_argument("--system-malloc", action="store_true",
+                    help="leave glibc malloc's thresholds as they are (dft sets them: dft_data/memory.py)")
     args = ap.parse_args()
+    if not args.system_malloc:
+        retain_freed_memory()  # as the dft command line does at start
     with tempfile.TemporaryDirectory() as tmp:
         path = args.root
         frames = 21 if args.workers_scaling else args.frames

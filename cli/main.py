@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from dft_data.memory import retain_freed_memory
+
 app = typer.Typer(
     name="dft",
     help="DetFlowTrack toolkit: scene-flow labels, augmentation, hard sets and tracking evaluation on KITTI.",
@@ -31,7 +33,9 @@ def _main(
         "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
     )] = False,
 ) -> None:
-    pass
+    # the batch commands allocate scan-sized arrays per unit: keep freed memory instead of faulting in
+    # fresh pages each time (dft_data/memory.py)
+    retain_freed_memory()
 
 # Command modules, each with `register(app)`; each imports its machinery inside its commands, so that
 # `dft --help` starts fast (tests/test_cli_startup.py).

@@ -40,6 +40,7 @@ from concurrent.futures import (
 from typing import Any
 
 from dft_data.jobs.spec import Record
+from dft_data.memory import retain_freed_memory
 
 #: Serial seconds of work (units x expected seconds a unit) below which no process pool is started: a
 #: spawned worker takes 0.5-1 s to start (an interpreter importing numpy, numba and the unit's module), so
@@ -97,12 +98,14 @@ def _watch_parent(parent: int) -> None:
 
 def _worker_init(parent: int) -> None:
     """End this worker when its parent ends: SIGKILL from the kernel on Linux (PR_SET_PDEATHSIG), and
-    on any platform a daemon thread that exits once ``os.getppid()`` is no longer the parent."""
+    on any platform a daemon thread that exits once ``os.getppid()`` is no longer the parent; keep freed
+    memory for the next unit (:func:`dft_data.memory.retain_freed_memory`)."""
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
+    retain_freed_memory()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
 
 
