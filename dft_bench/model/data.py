@@ -169,7 +169,7 @@ def build_training_pair(pair: FramePair, cfg: ModelConfig) -> TrainingPair:
     b1, c1 = _class_boxes(pair.boxes1, pair.classes1)
     b2, c2 = _class_boxes(pair.boxes2, pair.classes2)
     bev1, bev2 = bev_input(pair.points1, p1, cfg), bev_input(pair.points2, p2, cfg)
-    if bev1 is not p1:
+    if cfg.bev_points:  # the centre head's targets: boxes the pillar encoder sees
         idx1 = _box_index(bev1, pair.boxes1, pair.classes1)
         idx2 = _box_index(bev2, pair.boxes2, pair.classes2)
     n1, n2 = _class_box_points(idx1, pair.classes1), _class_box_points(idx2, pair.classes2)
