@@ -4,9 +4,10 @@ glibc's malloc serves an allocation above its mmap threshold (128 KiB at start, 
 each freed mapping up to 32 MiB) by a fresh ``mmap`` and unmaps it on ``free``, and gives the top of its
 heaps back once more than its trim threshold lies free there. A batch unit allocates a few scan-sized
 arrays (a 120k-point scan is 2 MB, its flow 1.5 MB) and frees them when it ends, so each unit made the
-kernel fault in and zero fresh pages: on the 2-core development VM, 400 flow pairs took 410k minor page
-faults and 1.6-2.2 s of system time against 1.8 s of user time (``benchmarks/bench_flow.py
---workers-scaling``, docs/flow.md). With both thresholds set, the freed arrays are reused: 7-11k faults.
+kernel fault in and zero fresh pages: on the 2-core development VM, a flow job of 420 pairs run as `dft
+flow` runs it took 410k minor page faults and 1.6-2.2 s of system time against 1.8 s of user time (1 and
+2 workers; a one-off script, docs/flow.md). With both thresholds set, the freed arrays are reused: 7-11k
+faults.
 
 The setting is process-wide and permanent, so the library does not apply it on import: the ``dft``
 command line does at start (``cli/main.py``), and so does every spawned worker of the job layer

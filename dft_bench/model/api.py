@@ -79,7 +79,7 @@ class ModelRunner:
             )
         bev = bev_input(points, sel, self.cfg)
         digest = hashlib.blake2b(sel.tobytes(), digest_size=16)
-        if bev is not sel:
+        if self.cfg.bev_points:
             digest.update(bev.tobytes())
         key = digest.digest()
         if key in self._cache:
@@ -87,7 +87,7 @@ class ModelRunner:
             return self._cache[key]
         x = torch.from_numpy(sel).to(self.device)
         with torch.inference_mode():
-            enc = self.model.encode(x, None if bev is sel else torch.from_numpy(bev).to(self.device))
+            enc = self.model.encode(x, torch.from_numpy(bev).to(self.device) if self.cfg.bev_points else None)
         self._cache[key] = (x, enc)
         if len(self._cache) > _CACHE_SIZE:
             self._cache.popitem(last=False)

@@ -92,7 +92,7 @@ def _box_index(
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)[keep]
     if b.shape[0] == 0:
         return np.full(np.asarray(points).shape[0], -1, dtype=np.int32)
-    return points_in_boxes(np.asarray(points)[:, :3].astype(np.float64), b, DEFAULT_BOX_MARGIN)
+    return points_in_boxes(points, b, DEFAULT_BOX_MARGIN)  # float32 scans read as they are, no copy
 
 
 def point_labels(

@@ -86,10 +86,7 @@ def sample_tensors(sample: TrainingPair, device: torch.device) -> dict[str, Tens
         objects["boxes" + n] = torch.from_numpy(np.ascontiguousarray(boxes[seen]))
         objects["cls" + n] = torch.tensor([CLASSES.index(str(c)) for c in classes[seen]], dtype=torch.long)
     return objects | {
-        "points1": torch.from_numpy(sample.points1).to(device),
-        "points2": torch.from_numpy(sample.points2).to(device),
-        "bev_points1": torch.from_numpy(sample.bev_points1).to(device),
-        "bev_points2": torch.from_numpy(sample.bev_points2).to(device),
+        **_points(sample, device),
         "seg1": torch.from_numpy(sample.seg1).to(device),
         "seg2": torch.from_numpy(sample.seg2).to(device),
         "point_boxes1": torch.from_numpy(sample.point_boxes1).to(device),
@@ -97,6 +94,17 @@ def sample_tensors(sample: TrainingPair, device: torch.device) -> dict[str, Tens
         "flow": torch.from_numpy(sample.flow).to(device),
         "inbox": torch.from_numpy(sample.inbox).to(device),
     }
+
+
+def _points(sample: TrainingPair, device: torch.device) -> dict[str, Tensor]:
+    """The input points and the pillar encoder's points of both frames on ``device``, the same tensor
+    where they are the same array (``bev_points`` 0), so nothing is copied to the device twice."""
+    out = {}
+    for n in ("1", "2"):
+        points, bev = getattr(sample, "points" + n), getattr(sample, "bev_points" + n)
+        out["points" + n] = torch.from_numpy(points).to(device)
+        out["bev_points" + n] = out["points" + n] if bev is points else torch.from_numpy(bev).to(device)
+    return out
 
 
 def pair_losses(model: DetFlowNet, batch: dict[str, Tensor], cfg: Config) -> dict[str, Tensor]:
