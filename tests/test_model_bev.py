@@ -336,6 +336,11 @@ def test_bev_points_must_not_thin_more_than_the_input_points(tmp_path: Path) -> 
         config_from_dict({"model": {"input_points": 4096, "bev_points": 1000}}, tmp_path / "c.json")
     cfg = config_from_dict({"model": {"input_points": 4096, "bev_points": 0}}, tmp_path / "c.json")
     assert cfg.model.bev_points == 0
+    with pytest.raises(DftInputError, match="needs the pillar_vsa backbone"):
+        config_from_dict({"model": {"backbone": {"name": "set_abstraction"}, "bev_points": 65536}},
+                         tmp_path / "c.json")
+    pillar = {"model": {"backbone": {"name": "pillar_vsa"}, "bev_points": 65536}}
+    assert config_from_dict(pillar, tmp_path / "c.json").model.bev_points == 65536
 
 
 def test_bev_points_give_the_pillar_encoder_the_whole_scan() -> None:

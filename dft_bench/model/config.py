@@ -243,6 +243,10 @@ def validate(cfg: Config, path: Path) -> None:
             m.bev_points == 0 or m.bev_points >= m.input_points,
             "model.bev_points must be 0 (the input points) or >= model.input_points",
         ),
+        (
+            m.bev_points == 0 or m.backbone.name == "pillar_vsa",
+            "model.bev_points needs the pillar_vsa backbone (the set-abstraction one has no pillars)",
+        ),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
         (
             m.backbone.name in BACKBONES,
