@@ -8,11 +8,13 @@ import errno
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 # The process umask, read once at import (os.umask can only be read by setting it).
 _UMASK = os.umask(0o022)
@@ -65,11 +67,32 @@ def write_json(path: str | Path, obj: Any) -> None:
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:
-    """Uncompressed npz, byte-identical for identical arrays (fixed zip timestamps). Written straight
-    into the temporary file: an in-memory copy first costs two more copies of the data and, for the
-    megabytes of a flow npz, more time in fresh memory than the write itself."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+    """Uncompressed npz with the bytes ``np.savez`` writes (fixed zip timestamps, so identical arrays give
+    identical files), written straight into the temporary file: a C-contiguous array's buffer goes to the
+    zip member as it is, where ``np.savez`` copies it in chunks first (a fifth of a flow npz's write time,
+    with the GIL held). Object arrays are refused (they would need pickle)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f, zipfile.ZipFile(
+        f, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True
+    ) as zf:
+        for name, value in arrays.items():
+            _write_member(zf, name, np.asarray(value))
+
+
+def _write_member(zf: zipfile.ZipFile, name: str, a: np.ndarray) -> None:
+    """One ``name.npy`` member, as ``np.savez`` writes it (zip64 forced, numpy's own header)."""
+    if a.dtype.hasobject:
+        raise ValueError(f"npz array {name!r} holds Python objects (dtype {a.dtype}); they are not saved")
+    with zf.open(zipfile.ZipInfo(name + ".npy"), "w", force_zip64=True) as member:
+        if not a.flags.c_contiguous:
+            npy_format.write_array(member, a, allow_pickle=False)
+            return
+        header = npy_format.header_data_from_array_1_0(a)
+        try:
+            npy_format.write_array_header_1_0(member, header)
+        except ValueError:  # a header over 64 KiB: format 2.0, as numpy picks it
+            npy_format.write_array_header_2_0(member, header)
+        if a.size and a.dtype.itemsize:
+            member.write(a.reshape(-1).view(np.uint8))
 
 
 def is_within(path: str | Path, folder: str | Path) -> bool:
