@@ -317,3 +317,43 @@ def test_real_object_points_lie_in_converted_boxes(kitti_object: Path) -> None:
         wrong[:, 6] += np.pi / 2
         total_wrong += int((points_in_boxes(pts[:, :3], wrong) >= 0).sum())
     assert total > 1.5 * total_wrong
+
+
+def _first_repeat(rows: list[tuple[int, int, str]], per_type: bool) -> tuple[int, int] | None:
+    """(line of the first repeated key, line of its first occurrence), 1-based, by a plain scan."""
+    seen: dict[tuple, int] = {}
+    for line, (frame, track, kind) in enumerate(rows, start=1):
+        if kind == "DontCare" or track < 0:
+            continue
+        key = (frame, track, kind) if per_type else (frame, track)
+        if key in seen:
+            return line, seen[key]
+        seen[key] = line
+    return None
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(st.integers(0, 2), st.integers(-1, 3), st.sampled_from(["Car", "Van", "DontCare"])),
+        min_size=1, max_size=12,
+    ),
+    per_type=st.booleans(),
+)
+def test_duplicate_track_rule_matches_a_plain_scan(tmp_path_factory: pytest.TempPathFactory,
+                                                   rows: list[tuple[int, int, str]], per_type: bool) -> None:
+    """The vectorised rule (a track id once a frame; within a type for results) names the same two lines
+    as a line-by-line scan, for any rows (repeats of 3 and more, DontCare and untracked rows mixed in)."""
+    path = tmp_path_factory.mktemp("dup") / "0000.txt"
+    score = " 0.5" if per_type else ""
+    path.write_text("".join(f"{f} {t} {k} 0 0 0 0 0 10 10 1.5 1.6 3.9 1 1 10 0{score}\n" for f, t, k in rows))
+    expected = _first_repeat(rows, per_type)
+    if expected is None:
+        assert len(read_tracking_labels(path)) == len(rows)
+        return
+    with pytest.raises(DftInputError) as e:
+        read_tracking_labels(path)
+    second, first = expected
+    frame, track, _ = rows[second - 1]
+    assert e.value.line == second
+    assert e.value.message == f"track id {track} appears twice in frame {frame} (first on line {first})"

@@ -11,8 +11,9 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from dft_data.errors import DftInputError
+from dft_data.geometry import camera_to_lidar_boxes
 from dft_data.kitti.calib import Calib
-from dft_data.kitti.labels import TRACKING_TYPES, labels_to_lidar_boxes
+from dft_data.kitti.labels import TRACKING_TYPES
 
 #: The default labelled classes: every KITTI tracking type but DontCare.
 DEFAULT_CLASSES: tuple[str, ...] = tuple(t for t in TRACKING_TYPES if t != "DontCare")
@@ -63,11 +64,10 @@ def resolve_classes(classes: Sequence[str] | None) -> tuple[str, ...]:
     return tuple(sorted(out, key=DEFAULT_CLASSES.index))
 
 
-def _by_frame(df: pd.DataFrame, boxes: NDArray[np.float64]) -> dict[int, FrameBoxes]:
+def _by_frame(
+    frames: NDArray[np.int64], ids: NDArray[np.int64], types: NDArray[np.str_], boxes: NDArray[np.float64]
+) -> dict[int, FrameBoxes]:
     out: dict[int, FrameBoxes] = {}
-    frames = df["frame"].to_numpy(np.int64)
-    ids = df["track_id"].to_numpy(np.int64)
-    types = df["type"].to_numpy(str)
     order = np.argsort(frames, kind="stable")
     bounds = np.flatnonzero(np.diff(frames[order])) + 1
     for rows in np.split(order, bounds) if len(order) else []:
@@ -82,17 +82,24 @@ def sequence_boxes(
 
     Rows of ``classes`` are ``selected``; other types except DontCare are ``excluded`` (their points get
     no object label). An object row without a track id (< 0) is a :class:`DftInputError` naming the file
-    (the label reader already refuses a track id twice in one frame).
+    (the label reader already refuses a track id twice in one frame). The columns are read out once and
+    split as arrays (a DataFrame's mask and take cost more than the rest of a sequence's planning).
     """
-    df = labels[labels["type"] != "DontCare"]
-    untracked = df["track_id"] < 0
-    if untracked.any():
-        row = df[untracked].iloc[0]
-        raise DftInputError(label_path, f"{row['type']} in frame {row['frame']} has no track id "
-                            f"({row['track_id']}): flow labels need every object tracked")
-    boxes = labels_to_lidar_boxes(df, calib) if len(df) else np.zeros((0, 7))
-    chosen = df["type"].isin(list(classes)).to_numpy()
+    types = labels["type"].to_numpy(str)
+    objects = types != "DontCare"
+    types = types[objects]
+    frames = labels["frame"].to_numpy(np.int64)[objects]
+    ids = labels["track_id"].to_numpy(np.int64)[objects]
+    untracked = np.flatnonzero(ids < 0)
+    if len(untracked):
+        i = int(untracked[0])
+        raise DftInputError(label_path, f"{types[i]} in frame {frames[i]} has no track id "
+                            f"({ids[i]}): flow labels need every object tracked")
+    columns = labels[["x", "y", "z", "h", "w", "l", "ry"]].to_numpy(np.float64)[objects]
+    boxes = (camera_to_lidar_boxes(columns[:, :3], columns[:, 3:6], columns[:, 6], calib.cam_from_lidar)
+             if len(types) else np.zeros((0, 7)))
+    chosen = np.isin(types, list(classes))
     return SequenceBoxes(
-        selected=_by_frame(df[chosen], boxes[chosen]),
-        excluded=_by_frame(df[~chosen], boxes[~chosen]),
+        selected=_by_frame(frames[chosen], ids[chosen], types[chosen], boxes[chosen]),
+        excluded=_by_frame(frames[~chosen], ids[~chosen], types[~chosen], boxes[~chosen]),
     )

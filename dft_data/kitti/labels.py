@@ -121,43 +121,62 @@ def _parse_labels(path: str | Path, columns: list[str], types: tuple[str, ...]) 
         if c == "frame" and (col < 0).any():
             raise DftInputError(path, "frame must be >= 0", linenos[int(np.argmax(col < 0))])
         data[c] = col
-    df = pd.DataFrame(data)[cols]
-    _check_dimensions(path, df, linenos)
+    types = np.array(type_col)
+    _check_dimensions(path, types, np.stack([data["h"], data["w"], data["l"]], axis=1), linenos)
     if "track_id" in cols:
-        _check_unique_tracks(path, df, linenos)
-    return df
+        per_type = "score" in cols
+        _check_unique_tracks(path, types, data["frame"], data["track_id"], per_type, linenos)
+    return pd.DataFrame(data)[cols]
 
 
-def _check_dimensions(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
-    """Every object but DontCare (whose -1 / -1000 dummies are KITTI's convention) needs h, w, l > 0."""
-    hwl = df[["h", "w", "l"]].to_numpy()
-    bad = (df["type"] != "DontCare").to_numpy() & (hwl <= 0).any(axis=1)
+def _check_dimensions(
+    path: Path, types: NDArray[np.str_], hwl: NDArray[np.float64], linenos: list[int]
+) -> None:
+    """Every object but DontCare (whose -1 / -1000 dummies are KITTI's convention) needs h, w, l > 0
+    (types (N,), hwl (N, 3))."""
+    bad = (types != "DontCare") & (hwl <= 0).any(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
         h, w, l = hwl[i]  # noqa: E741  (KITTI's name for the length)
         raise DftInputError(
-            path, f"box dimensions h w l must be > 0 for a {df['type'].iat[i]} row, got {h:g} {w:g} {l:g}",
-            linenos[i],
+            path, f"box dimensions h w l must be > 0 for a {types[i]} row, got {h:g} {w:g} {l:g}", linenos[i]
         )
 
 
-def _check_unique_tracks(path: Path, df: pd.DataFrame, linenos: list[int]) -> None:
-    """A track id (>= 0, DontCare rows aside) may appear at most once a frame; names the second line.
+def _check_unique_tracks(
+    path: Path,
+    types: NDArray[np.str_],
+    frames: NDArray[np.int64],
+    track_ids: NDArray[np.int64],
+    per_type: bool,
+    linenos: list[int],
+) -> None:
+    """A track id (>= 0, DontCare rows aside) may appear at most once a frame; names the second line
+    (types, frames, track_ids (N,), one per line).
 
-    Ground truth (17 columns) numbers tracks across types, as KITTI does. Tracker results (18 columns) are
-    scored class by class, and per-class trackers such as AB3DMOT number each class on its own, so there
-    the rule holds within a type."""
-    keys = ["frame", "track_id"] + (["type"] if "score" in df.columns else [])
-    tracked = df[(df["type"] != "DontCare") & (df["track_id"] >= 0)][keys]
-    dup = tracked.duplicated(keep="first").to_numpy()
-    if dup.any():
-        second = tracked.index[int(np.argmax(dup))]
-        frame, track = int(df["frame"].iat[second]), int(df["track_id"].iat[second])
-        same = tracked[(tracked[keys] == tracked.loc[second, keys]).all(axis=1)]
-        raise DftInputError(
-            path, f"track id {track} appears twice in frame {frame} (first on line {linenos[same.index[0]]})",
-            linenos[second],
-        )
+    Ground truth (17 columns) numbers tracks across types, as KITTI does. Tracker results (18 columns,
+    ``per_type``) are scored class by class, and per-class trackers such as AB3DMOT number each class on
+    its own, so there the rule holds within a type."""
+    rows = np.flatnonzero((types != "DontCare") & (track_ids >= 0))
+    keys = [frames[rows], track_ids[rows]]
+    if per_type:
+        keys.append(np.unique(types[rows], return_inverse=True)[1])
+    order = np.lexsort(keys[::-1])  # stable: the rows of one key stay in line order
+    repeat = np.ones(max(len(rows) - 1, 0), dtype=bool)
+    for k in keys:
+        repeat &= k[order][1:] == k[order][:-1]
+    if not repeat.any():
+        return
+    by_key = rows[order]
+    at = int(np.flatnonzero(repeat)[np.argmin(by_key[1:][repeat])]) + 1  # the earliest repeated line
+    first = at
+    while first > 0 and repeat[first - 1]:
+        first -= 1
+    second = int(by_key[at])
+    raise DftInputError(
+        path, f"track id {int(track_ids[second])} appears twice in frame {int(frames[second])} "
+        f"(first on line {linenos[int(by_key[first])]})", linenos[second],
+    )
 
 
 def _empty(columns: list[str]) -> pd.DataFrame:
