@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -231,20 +232,45 @@ def _track_all(
             spec = parse_tracker_key(key, -math.inf if cfg.min_score is None else cfg.min_score)
             dets_dir = det_dirs[name]
             source: FlowSource | None = None
+            detect: _SequenceDetections | None = None
             if key == MODEL_KEY:
                 dets_dir = out / "dets" / f"{name}_model"
-                log(f"model detections ({name})")
-                model_detections(tr, dets_dir, seqs, model, _in_phase(progress, f"{name}: model detections"))
+                log(f"model detections and tracking ({name})")
+                detect = _SequenceDetections(tr, dets_dir, seqs, model,
+                                             _in_phase(progress, f"{name}: model detections"))
                 source = ModelFlow(model)
             summary: RunSummary = run_tracker(
-                tr, dets_dir, trk_dir, spec, seqs, source, _in_phase(progress, f"{name}: {key}")
+                tr, dets_dir, trk_dir, spec, seqs, source, _in_phase(progress, f"{name}: {key}"),
+                before_sequence=detect,
             )
+            seconds = summary.seconds + (detect.seconds if detect is not None else 0.0)
             timings[name][key] = {
                 "frames": summary.frames,
-                "seconds": round(summary.seconds, 6),
-                "fps": round(summary.fps, 1),
+                "seconds": round(seconds, 6),
+                "fps": round(summary.frames / seconds if seconds > 0 else 0.0, 1),
             }
     return timings
+
+
+class _SequenceDetections:
+    """The model's detections of one sequence at a time, written just before the tracker reads them, so
+    the model's encodings of the sequence's scans (the runner keeps a sequence's worth) serve the tracker's
+    flow too; ``seconds`` their network time, added to the tracker's."""
+
+    def __init__(self, root: TrackingRoot, out: Path, seqs: list[str], model: Any,
+                 progress: Callable[[int, int], None] | None) -> None:
+        self.root, self.out, self.model, self.progress = root, out, model, progress
+        self.scans = {seq: len(root.scan_frames(seq)) for seq in seqs}
+        self.total, self.done, self.seconds = sum(self.scans.values()), 0, 0.0
+        model.cache_frames = max(self.scans.values(), default=0) + 1
+
+    def __call__(self, seq: str) -> None:
+        base, report = self.done, self.progress
+        t0 = time.perf_counter()
+        model_detections(self.root, self.out, [seq], self.model,
+                         None if report is None else lambda d, _: report(base + d, self.total))
+        self.seconds += time.perf_counter() - t0
+        self.done += self.scans[seq]
 
 
 def _with_intervals(summary: dict[str, Any], intervals: dict[str, Any]) -> dict[str, Any]:

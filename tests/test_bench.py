@@ -178,3 +178,40 @@ def test_model_flow_source_through_detflowtrack(tmp_path: Path) -> None:
     s = run_tracker(root, tmp_path / "dets", tmp_path / "out", TrackerSpec("detflowtrack", "model"), ["0000"],
                     flow_source=ModelFlow(model))
     assert s.key == MODEL_KEY and (tmp_path / "out" / MODEL_KEY / "data" / "0000.txt").is_file()
+
+
+def test_model_row_encodes_each_scan_once(tmp_path: Path) -> None:
+    """The bench writes the model's detections a sequence at a time just before tracking it: the flow
+    reuses the detection pass's encodings (one backbone run a scan, warm-up included), the files are those
+    of a separate detection pass, and the progress counts every scan once across the sequences."""
+    model, why = model_status()
+    if model is None:
+        pytest.skip(why)
+    from dft_bench.bench import _SequenceDetections, model_detections
+    from dft_bench.trackers.flow_sources import ModelFlow
+
+    root = TrackingRoot(build_world(tmp_path / "root", seqs=2, frames=4))
+    seqs = root.sequences()
+    model_detections(root, tmp_path / "separate", seqs, model)
+    encode = model.model.encode
+    runs: list[int] = []
+
+    def counted(*args: object, **kwargs: object) -> object:
+        runs.append(1)
+        return encode(*args, **kwargs)
+
+    model.clear_cache()
+    model.model.encode = counted  # type: ignore[method-assign]
+    calls: list[tuple[int, int]] = []
+    try:
+        detect = _SequenceDetections(root, tmp_path / "dets", seqs, model, lambda d, n: calls.append((d, n)))
+        run_tracker(root, tmp_path / "dets", tmp_path / "out", TrackerSpec("detflowtrack", "model"), seqs,
+                    flow_source=ModelFlow(model), before_sequence=detect)
+    finally:
+        del model.model.encode
+        model.cache_frames = 4
+    assert len(runs) == 8 and detect.seconds > 0
+    assert calls == [(k, 8) for k in range(1, 9)]
+    for seq in seqs:
+        written = (tmp_path / "dets" / f"{seq}.txt").read_text()
+        assert written == (tmp_path / "separate" / f"{seq}.txt").read_text()

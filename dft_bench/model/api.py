@@ -26,7 +26,8 @@ from dft_data.errors import DftInputError
 
 BUNDLED_WEIGHTS = "detflownet.pt"
 BUNDLED_CONFIG = "detflownet.json"
-_CACHE_SIZE = 4
+#: Encodings a runner keeps by default: enough for ``flow(t-1, t)`` then ``detect(t)`` in a stream.
+CACHE_FRAMES = 4
 
 
 @dataclass(frozen=True)
@@ -54,8 +55,9 @@ class ModelRunner:
     The network reads the points of ``cfg.point_range`` (thinned to ``cfg.input_points``, and to
     ``cfg.bev_points`` for the pillar encoder when set); flow is interpolated from its key points to every
     point given. ``run_config`` is the whole run's config (model and training) when loaded from files. The
-    encodings of the last few scans are kept (keyed by a hash of the points read), so ``detect(scan_t)``
-    after ``flow(scan_tm1, scan_t)`` does not run the backbone again.
+    encodings of the last ``cache_frames`` scans are kept (keyed by a hash of the points read, about 1 MB
+    each), so ``detect(scan_t)`` after ``flow(scan_tm1, scan_t)`` does not run the backbone again, nor does
+    the flow of a sequence whose scans were all just detected when it holds the sequence.
     """
 
     def __init__(
@@ -65,6 +67,7 @@ class ModelRunner:
         self.model = model.to(self.device).eval()
         self.cfg = model.cfg
         self.run_config = run_config
+        self.cache_frames = CACHE_FRAMES
         self._cache: OrderedDict[bytes, tuple[torch.Tensor, FrameEncoding]] = OrderedDict()
 
     def clear_cache(self) -> None:
@@ -89,7 +92,7 @@ class ModelRunner:
         with torch.inference_mode():
             enc = self.model.encode(x, torch.from_numpy(bev).to(self.device) if self.cfg.bev_points else None)
         self._cache[key] = (x, enc)
-        if len(self._cache) > _CACHE_SIZE:
+        while len(self._cache) > max(self.cache_frames, 1):
             self._cache.popitem(last=False)
         return x, enc
 

@@ -235,10 +235,12 @@ def run_tracker(
     flow_source: FlowSource | None = None,
     progress: Callable[[int, int], None] | None = None,
     warm_up: int = 3,
+    before_sequence: Callable[[str], None] | None = None,
 ) -> RunSummary:
     """Track every sequence and write ``OUT/<key>/data/SSSS.txt``; ``progress(done, total)`` hears of
     every tracked frame (total: the frames of all sequences). A throw-away run over the first ``warm_up``
-    frames of the first sequence loads the compiled kernels before anything is timed."""
+    frames of the first sequence loads the compiled kernels before anything is timed.
+    ``before_sequence(seq)`` runs (untimed) before a sequence's detections are read, e.g. to write them."""
     out_dir = Path(out) / spec.key / "data"
     total = sum(root.num_frames(s) for s in sequences)
     done = 0
@@ -255,6 +257,8 @@ def run_tracker(
         if needs_gt and not root.has_labels(seq):
             raise DftInputError(root.label_path(seq), "the oracle flow source needs the ground-truth labels")
         calib = root.calib(seq)
+        if before_sequence is not None:
+            before_sequence(seq)
         dets = load_sequence_detections(dets_dir, seq, calib)
         if dets and not 0 <= min(dets) <= max(dets) < root.num_frames(seq):
             refuse_frames_outside(dets_dir, seq, root.num_frames(seq))
