@@ -22,6 +22,7 @@ from dft_bench.model.config import CLASSES, Config, config_from_dict
 from dft_bench.model.data import bev_input, select_points
 from dft_bench.model.heads import MEAN_SIZES, vote_and_nms
 from dft_bench.model.network import DetFlowNet, FrameEncoding, build_network
+from dft_bench.model.yaw_fit import fit_yaws
 from dft_data.errors import DftInputError
 
 BUNDLED_WEIGHTS = "detflownet.pt"
@@ -96,7 +97,18 @@ class ModelRunner:
             self._cache.popitem(last=False)
         return x, enc
 
-    def _detections(self, enc: FrameEncoding) -> Detections:
+    def _detections(self, enc: FrameEncoding, points: NDArray[np.float32]) -> Detections:
+        """The frame's detections, car yaws refit to the scan's points (N, 4) when ``cfg.yaw_fit_deg``."""
+        d = self._network_detections(enc)
+        c = self.cfg
+        cars = np.array([k == "Car" for k in d.classes], dtype=bool)
+        if c.yaw_fit_deg > 0 and cars.any():
+            boxes = d.boxes.copy()
+            boxes[cars, 6] = fit_yaws(points, boxes[cars], c.yaw_fit_deg, c.yaw_fit_min_points)
+            d = Detections(boxes, d.scores, d.classes)
+        return d
+
+    def _network_detections(self, enc: FrameEncoding) -> Detections:
         c = self.cfg
         if enc.heatmap is not None and enc.center_codes is not None:
             boxes, scores, cls = decode_centers(
@@ -123,8 +135,9 @@ class ModelRunner:
         self, points: NDArray[np.floating]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
         """Objects in a scan (N, 4): boxes (M, 7) lidar frame, scores (M,), class names."""
-        _, enc = self._encode(_as_scan(points, "points"))
-        d = self._detections(enc)
+        p = _as_scan(points, "points")
+        _, enc = self._encode(p)
+        d = self._detections(enc, p)
         return d.boxes, d.scores, d.classes
 
     def flow(self, points1: NDArray[np.floating], points2: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -158,7 +171,7 @@ class ModelRunner:
             kp_flow = self.model.keypoint_flow(e1, e2)
             x1 = torch.from_numpy(np.ascontiguousarray(p1)).to(self.device)
             dense = self.model.dense_flow(x1, e1, kp_flow)
-        return self._detections(e1), self._detections(e2), dense.cpu().numpy().astype(np.float32)
+        return self._detections(e1, p1), self._detections(e2, p2), dense.cpu().numpy().astype(np.float32)
 
 
 def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> ModelRunner:

@@ -68,6 +68,10 @@ class ModelConfig:
     else up to this many points of the range and view (thinned by the same stride rule), so that the BEV
     map sees the scan at full density (PV-RCNN's voxel CNN reads every point) while the key points and
     the set abstraction keep ``input_points``.
+    yaw_fit_deg: when > 0, each car detection's yaw is refit to the scan's points in its box, within
+    +-``yaw_fit_deg`` of the network's (:mod:`dft_bench.model.yaw_fit`: the closeness criterion of
+    search-based L-shape fitting), when the box holds at least ``yaw_fit_min_points`` points above its
+    bottom; 0: the network's yaw as it is. Inference only: training never sees it.
     """
 
     num_keypoints: int = 2048
@@ -76,6 +80,8 @@ class ModelConfig:
     keypoint_ground_cell: float = 2.0
     fov_deg: float = 0.0
     bev_points: int = 0
+    yaw_fit_deg: float = 0.0
+    yaw_fit_min_points: int = 10
     point_range: tuple[float, ...] = (0.0, -40.0, -3.0, 70.4, 40.0, 1.0)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     det_channels: int = 64
@@ -247,6 +253,8 @@ def validate(cfg: Config, path: Path) -> None:
             m.bev_points == 0 or m.backbone.name == "pillar_vsa",
             "model.bev_points needs the pillar_vsa backbone (the set-abstraction one has no pillars)",
         ),
+        (0.0 <= m.yaw_fit_deg <= 90.0, "model.yaw_fit_deg must be in [0, 90]"),
+        (m.yaw_fit_min_points >= 3, "model.yaw_fit_min_points must be >= 3"),
         (0.0 < m.score_threshold < 1.0, "model.score_threshold must be in (0, 1)"),
         (
             m.backbone.name in BACKBONES,
