@@ -11,9 +11,8 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from dft_data.errors import DftInputError
-from dft_data.geometry import camera_to_lidar_boxes
 from dft_data.kitti.calib import Calib
-from dft_data.kitti.labels import TRACKING_TYPES
+from dft_data.kitti.labels import TRACKING_TYPES, labels_to_lidar_boxes
 
 #: The default labelled classes: every KITTI tracking type but DontCare.
 DEFAULT_CLASSES: tuple[str, ...] = tuple(t for t in TRACKING_TYPES if t != "DontCare")
@@ -95,9 +94,7 @@ def sequence_boxes(
         i = int(untracked[0])
         raise DftInputError(label_path, f"{types[i]} in frame {frames[i]} has no track id "
                             f"({ids[i]}): flow labels need every object tracked")
-    columns = labels[["x", "y", "z", "h", "w", "l", "ry"]].to_numpy(np.float64)[objects]
-    boxes = (camera_to_lidar_boxes(columns[:, :3], columns[:, 3:6], columns[:, 6], calib.cam_from_lidar)
-             if len(types) else np.zeros((0, 7)))
+    boxes = labels_to_lidar_boxes(labels, calib)[objects]  # DontCare's dummy boxes are dropped here
     chosen = np.isin(types, list(classes))
     return SequenceBoxes(
         selected=_by_frame(frames[chosen], ids[chosen], types[chosen], boxes[chosen]),
