@@ -243,11 +243,12 @@ def _track_all(
                 tr, dets_dir, trk_dir, spec, seqs, source, _in_phase(progress, f"{name}: {key}"),
                 before_sequence=detect,
             )
-            seconds = summary.seconds + (detect.seconds if detect is not None else 0.0)
+            if detect is not None:
+                summary = replace(summary, seconds=summary.seconds + detect.seconds)
             timings[name][key] = {
                 "frames": summary.frames,
-                "seconds": round(seconds, 6),
-                "fps": round(summary.frames / seconds if seconds > 0 else 0.0, 1),
+                "seconds": round(summary.seconds, 6),
+                "fps": round(summary.fps, 1),
             }
     return timings
 
@@ -262,7 +263,7 @@ class _SequenceDetections:
         self.root, self.out, self.model, self.progress = root, out, model, progress
         self.scans = {seq: len(root.scan_frames(seq)) for seq in seqs}
         self.total, self.done, self.seconds = sum(self.scans.values()), 0, 0.0
-        model.cache_frames = max(self.scans.values(), default=0) + 1
+        model.cache_frames = max(self.scans.values(), default=0)  # every scan of the longest sequence
 
     def __call__(self, seq: str) -> None:
         base, report = self.done, self.progress

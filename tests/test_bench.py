@@ -188,6 +188,7 @@ def test_model_row_encodes_each_scan_once(tmp_path: Path) -> None:
     if model is None:
         pytest.skip(why)
     from dft_bench.bench import _SequenceDetections, model_detections
+    from dft_bench.model.api import CACHE_FRAMES
     from dft_bench.trackers.flow_sources import ModelFlow
 
     root = TrackingRoot(build_world(tmp_path / "root", seqs=2, frames=4))
@@ -209,7 +210,7 @@ def test_model_row_encodes_each_scan_once(tmp_path: Path) -> None:
                     flow_source=ModelFlow(model), before_sequence=detect)
     finally:
         del model.model.encode
-        model.cache_frames = 4
+        model.cache_frames = CACHE_FRAMES
     assert len(runs) == 8 and detect.seconds > 0
     assert calls == [(k, 8) for k in range(1, 9)]
     for seq in seqs:
