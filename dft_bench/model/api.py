@@ -101,12 +101,12 @@ class ModelRunner:
         """The frame's detections, car yaws refit to the scan's points (N, 4) when ``cfg.yaw_fit_deg``."""
         d = self._network_detections(enc)
         c = self.cfg
+        if c.yaw_fit_deg <= 0:
+            return d
         cars = np.array([k == "Car" for k in d.classes], dtype=bool)
-        if c.yaw_fit_deg > 0 and cars.any():
-            boxes = d.boxes.copy()
-            boxes[cars, 6] = fit_yaws(points, boxes[cars], c.yaw_fit_deg, c.yaw_fit_min_points)
-            d = Detections(boxes, d.scores, d.classes)
-        return d
+        boxes = d.boxes.copy()
+        boxes[cars, 6] = fit_yaws(points, boxes[cars], c.yaw_fit_deg, c.yaw_fit_min_points)
+        return Detections(boxes, d.scores, d.classes)
 
     def _network_detections(self, enc: FrameEncoding) -> Detections:
         c = self.cfg
