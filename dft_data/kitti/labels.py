@@ -164,7 +164,8 @@ def _check_unique_tracks(
     order = np.lexsort(keys[::-1])  # stable: the rows of one key stay in line order
     repeat = np.ones(max(len(rows) - 1, 0), dtype=bool)
     for k in keys:
-        repeat &= k[order][1:] == k[order][:-1]
+        ks = k[order]
+        repeat &= ks[1:] == ks[:-1]
     if not repeat.any():
         return
     by_key = rows[order]
