@@ -269,8 +269,9 @@ def test_pair_unit_imports_no_planning_modules() -> None:
 
 def test_write_npz_bytes_and_failed_write(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The npz written member by member straight into the temporary file has the bytes of numpy's own
-    in-memory npz for every kind of array (C and Fortran order, strided, 0-d, empty, strings, structured),
-    object arrays are refused, and a failing write leaves neither the output nor a temporary file."""
+    in-memory npz for every kind of array (C and Fortran order, strided, 0-d, empty, strings, structured,
+    one whose header needs npy format 2.0), object arrays are refused, and a failing write leaves neither
+    the output nor a temporary file."""
     import io
 
     import dft_data.atomic as atomic
@@ -279,14 +280,17 @@ def test_write_npz_bytes_and_failed_write(tmp_path: Path, monkeypatch: pytest.Mo
               "method": np.str_("transformation"), "frame_to": np.int64(3),
               "fortran": np.asfortranarray(np.arange(12.0).reshape(3, 4)), "strided": np.arange(20)[::2],
               "empty": np.zeros((0, 3), np.float32), "types": np.array(["Car", "Pedestrian"]),
-              "record": np.zeros(3, dtype=[("a", "<i4"), ("b", "<f8")]), "pose": np.eye(4)}
+              "record": np.zeros(3, dtype=[("a", "<i4"), ("b", "<f8")]), "pose": np.eye(4),
+              "wide": np.zeros(2, dtype=[(f"f{i}", "<f8") for i in range(5000)])}  # a header over 64 KiB
     write_npz(tmp_path / "a.npz", **arrays)
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    with pytest.warns(UserWarning, match="format 2.0"):  # numpy picks npy 2.0 for the wide one, and says so
+        np.savez(buf, **arrays)
     assert (tmp_path / "a.npz").read_bytes() == buf.getvalue()
     with np.load(tmp_path / "a.npz", allow_pickle=False) as z:
         for k, v in arrays.items():
-            assert z[k].dtype == np.asarray(v).dtype and np.array_equal(z[k], v), k
+            if k != "wide":  # np.load refuses headers over 10,000 bytes unless max_header_size is raised
+                assert z[k].dtype == np.asarray(v).dtype and np.array_equal(z[k], v), k
     with pytest.raises(ValueError, match="objects"):
         write_npz(tmp_path / "objects.npz", o=np.array([{}], dtype=object))
     assert not (tmp_path / "objects.npz").exists()
