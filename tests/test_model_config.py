@@ -52,3 +52,21 @@ def test_invalid_json_names_the_line(tmp_path: Path) -> None:
     with pytest.raises(DftInputError) as e:
         read_config(path)
     assert e.value.line == 3
+
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "dft_bench" / "weights"
+
+
+@pytest.mark.parametrize("path", sorted(WEIGHTS.rglob("*.json")), ids=lambda p: str(p.relative_to(WEIGHTS)))
+def test_shipped_configs_read(path: Path) -> None:
+    """Every config shipped beside the weights reads: the runs' configs as run configs, the augmentation
+    configs they name (``{"steps": ...}``) as augmentation configs."""
+    from dft_data.augment.config import AugmentConfig
+
+    data = json.loads(path.read_text(encoding="utf-8"))
+    if "steps" in data and "model" not in data:
+        assert AugmentConfig.from_dict(data).steps
+        return
+    cfg = read_config(path)
+    if cfg.train.augment_config:
+        assert (path.parent / cfg.train.augment_config).is_file()
