@@ -143,7 +143,9 @@ class ModelRunner:
     def flow(self, points1: NDArray[np.floating], points2: NDArray[np.floating]) -> NDArray[np.float32]:
         """Scene flow (N1, 3) float32 of every point of frame t-1 (points1 (N1, 4)) into frame t's lidar
         coordinates (points2 (N2, 4)), ego motion included."""
-        return self.detect_and_flow(points1, points2)[2]
+        p1, p2 = _as_scan(points1, "points1"), _as_scan(points2, "points2")
+        e1, _, kp_flow = self._keypoint_flow(p1, p2)
+        return self._interpolate(p1, e1, kp_flow)
 
     def flow_at(
         self, points1: NDArray[np.floating], points2: NDArray[np.floating], index: NDArray[np.integer]
@@ -152,26 +154,34 @@ class ModelRunner:
         ``flow(points1, points2)[index]`` (each point's flow is interpolated from the key points on its
         own), without interpolating the whole scan."""
         p1, p2 = _as_scan(points1, "points1"), _as_scan(points2, "points2")
-        _, e1 = self._encode(p1)
-        _, e2 = self._encode(p2)
-        query = np.ascontiguousarray(p1[np.asarray(index, dtype=np.intp)])
-        with torch.inference_mode():
-            kp_flow = self.model.keypoint_flow(e1, e2)
-            dense = self.model.dense_flow(torch.from_numpy(query).to(self.device), e1, kp_flow)
-        return dense.cpu().numpy().astype(np.float32)
+        e1, _, kp_flow = self._keypoint_flow(p1, p2)
+        return self._interpolate(p1[np.asarray(index, dtype=np.intp)], e1, kp_flow)
 
     def detect_and_flow(
         self, points1: NDArray[np.floating], points2: NDArray[np.floating]
     ) -> tuple[Detections, Detections, NDArray[np.float32]]:
         """Detections of both frames and the flow (N1, 3) of every point of frame t-1."""
         p1, p2 = _as_scan(points1, "points1"), _as_scan(points2, "points2")
+        e1, e2, kp_flow = self._keypoint_flow(p1, p2)
+        flow = self._interpolate(p1, e1, kp_flow)
+        return self._detections(e1, p1), self._detections(e2, p2), flow
+
+    def _keypoint_flow(
+        self, p1: NDArray[np.float32], p2: NDArray[np.float32]
+    ) -> tuple[FrameEncoding, FrameEncoding, torch.Tensor]:
+        """Both frames' encodings (computed, or from the cache) and frame t-1's key points' flow into t."""
         _, e1 = self._encode(p1)
         _, e2 = self._encode(p2)
         with torch.inference_mode():
-            kp_flow = self.model.keypoint_flow(e1, e2)
-            x1 = torch.from_numpy(np.ascontiguousarray(p1)).to(self.device)
-            dense = self.model.dense_flow(x1, e1, kp_flow)
-        return self._detections(e1, p1), self._detections(e2, p2), dense.cpu().numpy().astype(np.float32)
+            return e1, e2, self.model.keypoint_flow(e1, e2)
+
+    def _interpolate(
+        self, query: NDArray[np.float32], e1: FrameEncoding, kp_flow: torch.Tensor
+    ) -> NDArray[np.float32]:
+        """The flow (Q, 3) of frame t-1's points ``query`` (Q, 4), interpolated from its key points'."""
+        with torch.inference_mode():
+            x = torch.from_numpy(np.ascontiguousarray(query)).to(self.device)
+            return self.model.dense_flow(x, e1, kp_flow).cpu().numpy().astype(np.float32)
 
 
 def load_model(weights: str | Path, config: str | Path, device: str = "cpu") -> ModelRunner:
