@@ -26,15 +26,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dft_bench.model.api import bundled_paths, load_model
+from dft_bench.model.api import ModelRunner, bundled_paths, load_model
 from dft_bench.model.config import read_config
 from dft_bench.model.train import CONFIG, WEIGHTS, source_from_config, train
 from dft_data.kitti.velodyne import read_velodyne
 from dft_data.synth import SynthConfig, synthesize
 
 
-def _detections(runner: object, scan: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    boxes, _, classes = runner.detect(scan)  # type: ignore[attr-defined]
+def _detections(runner: ModelRunner, scan: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """A scan's boxes (M, 7) and classes, in the order of their rounded x, y (device-independent)."""
+    boxes, _, classes = runner.detect(scan)
     order = np.lexsort(np.round(boxes[:, :2], 2).T[::-1])
     return boxes[order], [classes[i] for i in order]
 

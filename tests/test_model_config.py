@@ -54,10 +54,13 @@ def test_invalid_json_names_the_line(tmp_path: Path) -> None:
     assert e.value.line == 3
 
 
-WEIGHTS = Path(__file__).resolve().parents[1] / "dft_bench" / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "dft_bench" / "weights"
 
 
-@pytest.mark.parametrize("path", sorted(WEIGHTS.rglob("*.json")), ids=lambda p: str(p.relative_to(WEIGHTS)))
+SHIPPED = sorted(WEIGHTS_DIR.rglob("*.json"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: str(p.relative_to(WEIGHTS_DIR)))
 def test_shipped_configs_read(path: Path) -> None:
     """Every config shipped beside the weights reads: the runs' configs as run configs, the augmentation
     configs they name (``{"steps": ...}``) as augmentation configs."""
