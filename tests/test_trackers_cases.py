@@ -22,6 +22,7 @@ from dft_bench.trackers.ab3dmot import (
 from dft_bench.trackers.common import associate
 from dft_bench.trackers.detflowtrack import DetFlowTrackTracker, kabsch_yaw, transform_boxes_by_flow
 from dft_bench.trackers.flow_sources import IcpFlow, OracleFlow
+from dft_bench.trackers.flow_tracker import FlowTrackerConfig
 from dft_bench.trackers.translation import TranslationTracker
 from dft_data.geometry import SE3, box_motion, wrap_angle
 
@@ -115,8 +116,9 @@ def test_constant_velocity_one_identity(name: str) -> None:
     outs = _run(_trackers()[name], _scene([traj]))
     ids = _ids_of_object(outs, traj)
     assert len(set(ids)) == 1
-    # AB3DMOT reports from the first frame (frame_count <= min_hits); the flow trackers from the 3rd hit.
-    assert len(ids) == (20 if name == "ab3dmot" else 18)
+    # every tracker reports from the first frame: AB3DMOT while frame_count <= min_hits, the flow trackers
+    # in the first min_hits + 2 frames (the released code's frame_id <= MIN_APPEAR_LIFE)
+    assert len(ids) == 20
 
 
 def test_ab3dmot_learns_the_velocity() -> None:
@@ -178,7 +180,33 @@ def test_missed_detection_inside_max_age(name: str) -> None:
         assert len(outs[10]) == 1 and outs[10].track_ids[0] == ids[0]
         np.testing.assert_allclose(outs[10].boxes[0], traj[10], atol=0.05)
     else:
-        assert len(outs[10]) == 0  # nothing reported while unmatched
+        # nothing while unmatched, and the run of matches starts again: reported from its 3rd match on
+        assert [len(outs[f]) for f in range(9, 15)] == [1, 0, 0, 0, 1, 1]
+
+
+@pytest.mark.parametrize("name", ["translation+oracle", "detflowtrack+oracle"])
+def test_flow_trackers_report_every_track_in_the_first_frames(name: str) -> None:
+    """Frames 0-4 (min_hits + 2) report every live track, the coasting one with its moved box; from frame
+    5 on only tracks with 3 consecutive matches: the car missed at frame 3 is matched at 4 and 5 and shows
+    again at 6, a car first seen at frame 6 shows from frame 8."""
+    a = _straight(12, 0.0, 0.0, 1.0, 0.0)
+    b = _straight(12, 0.0, 8.0, 1.0, 0.0)
+    dropped = {(0, 3)} | {(1, f) for f in range(6)}
+    outs = _run(_trackers()[name], _scene([a, b], dropped=dropped))
+    assert [len(o) for o in outs] == [1, 1, 1, 1, 1, 0, 1, 1, 2, 2, 2, 2]
+    np.testing.assert_allclose(outs[3].boxes[0], a[3], atol=1e-6)
+    assert len(set(_ids_of_object(outs, a))) == 1
+
+
+def test_flow_trackers_without_the_first_frames_rule() -> None:
+    traj = _straight(10, 0.0, 0.0, 1.0, 0.0)
+    trk = DetFlowTrackTracker(OracleFlow(), FlowTrackerConfig(report_first_frames=False))
+    assert [len(o) for o in _run(trk, _scene([traj]))] == [0, 0] + [1] * 8
+
+
+def test_flow_tracker_config_is_checked() -> None:
+    with pytest.raises(ValueError, match="min_hits"):
+        FlowTrackerConfig(min_hits=0)
 
 
 def test_ab3dmot_updated_variant_reports_only_updated_tracks() -> None:
@@ -203,15 +231,15 @@ def test_ab3dmot_car_track_dies_after_max_age() -> None:
     assert [len(outs[f]) for f in range(9, 16)] == [1, 1, 0, 0, 0, 1, 1]
 
 
-def test_detflowtrack_bridges_two_misses_but_not_three() -> None:
+def test_detflowtrack_bridges_three_misses_but_not_four() -> None:
+    """The released MAX_MISS_TIME 3: a track survives three missed frames and is deleted at the fourth."""
     traj = _straight(20, 0.0, 0.0, 1.0, 0.0)
-    two = _ids_of_object(
-        _run(DetFlowTrackTracker(OracleFlow()), _scene([traj], dropped={(0, 8), (0, 9)})), traj
-    )
-    three = _ids_of_object(
-        _run(DetFlowTrackTracker(OracleFlow()), _scene([traj], dropped={(0, 8), (0, 9), (0, 10)})), traj
-    )
-    assert len(set(two)) == 1 and len(set(three)) == 2
+
+    def ids(dropped: set[tuple[int, int]]) -> list[int]:
+        return _ids_of_object(_run(DetFlowTrackTracker(OracleFlow()), _scene([traj], dropped=dropped)), traj)
+
+    assert len(set(ids({(0, 8), (0, 9), (0, 10)}))) == 1
+    assert len(set(ids({(0, 8), (0, 9), (0, 10), (0, 11)}))) == 2
 
 
 @pytest.mark.parametrize("name", list(_trackers()))

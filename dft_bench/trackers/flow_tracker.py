@@ -1,7 +1,8 @@
 """The online tracker shared by the flow-based methods (translation, detflowtrack): each track's box of
 frame t-1 is moved to frame t by the flow of its in-box points (the motion model is the subclass's),
 the moved boxes are matched to the detections by rotated BEV IoU with the same class (Hungarian), and
-tracks are born and ended by hit and miss counts (the released DetFlowTrack tracker's defaults).
+tracks are born, reported and ended by the released DetFlowTrack tracker's rules
+(``pcdet/datasets/kitti_tracking/kitti_tracking_dataset.py``: ``MIN_APPEAR_LIFE``, ``MAX_MISS_TIME``).
 """
 
 from __future__ import annotations
@@ -20,15 +21,26 @@ from dft_data.geometry.bev_grid import grid_indices, rect_grid
 
 @dataclass(frozen=True)
 class FlowTrackerConfig:
-    """A match needs BEV IoU > ``iou_threshold`` and the same class; a track ends after ``max_misses``
-    consecutive misses and is reported (when matched) from its ``min_hits``-th hit on. Boxes with fewer
-    than ``min_points`` in-box points move by their mean flow; boxes with none by the ego motion."""
+    """The released tracker's rules. A match needs BEV IoU > ``iou_threshold`` and the same class. A track
+    survives ``max_misses`` consecutive misses and ends at the next (``MAX_MISS_TIME``: deleted once its
+    miss count exceeds 3). It is reported while its run of consecutive matches, the birth counting as
+    one, is at least ``min_hits`` (``appear_life >= MIN_APPEAR_LIFE``; a miss starts the run again), and,
+    with ``report_first_frames``, every live track is reported in the sequence's first ``min_hits + 2``
+    frames, coasting ones with their moved box (``frame_id <= MIN_APPEAR_LIFE``, ``frame_id`` being the
+    pair's first frame). Boxes with fewer than ``min_points`` in-box points move by their mean flow; boxes
+    with none by the ego motion."""
 
     iou_threshold: float = 0.2
     max_misses: int = 3
     min_hits: int = 3
+    report_first_frames: bool = True
     min_points: int = 3
     min_score: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.min_hits < 1 or self.max_misses < 0:
+            raise ValueError(f"min_hits must be >= 1 and max_misses >= 0, got {self.min_hits}, "
+                             f"{self.max_misses}")
 
 
 def box_flow_sums(
@@ -79,10 +91,11 @@ class FlowBoxTracker(ABC):
         self.boxes = np.zeros((0, 7))
         self.ids = np.zeros(0, dtype=np.int64)
         self.classes = np.zeros(0, dtype=np.str_)
-        self.hits = np.zeros(0, dtype=np.int64)
+        self.streak = np.zeros(0, dtype=np.int64)  # consecutive matches, the birth included
         self.misses = np.zeros(0, dtype=np.int64)
         self.scores = np.zeros(0)
         self._prev: FrameInput | None = None
+        self._frames = 0
 
     @abstractmethod
     def move_boxes(
@@ -123,22 +136,27 @@ class FlowBoxTracker(ABC):
         ti, di = m.matches[:, 0], m.matches[:, 1]
         boxes = pred.copy()
         boxes[ti] = dets.boxes[di]
-        self.hits[ti] += 1
         self.misses += 1
         self.misses[ti] = 0
+        self.streak[ti] += 1
+        self.streak[self.misses > 0] = 0
         self.scores[ti] = dets.scores[di]
         born = m.unmatched_detections
         self.boxes = np.concatenate([boxes, dets.boxes[born]])
         self.ids = np.concatenate([self.ids, self._ids.take(len(born))])
         self.classes = np.concatenate([self.classes, dets.classes[born]])
-        self.hits = np.concatenate([self.hits, np.ones(len(born), dtype=np.int64)])
+        self.streak = np.concatenate([self.streak, np.ones(len(born), dtype=np.int64)])
         self.misses = np.concatenate([self.misses, np.zeros(len(born), dtype=np.int64)])
         self.scores = np.concatenate([self.scores, dets.scores[born]])
-        report = (self.misses == 0) & (self.hits >= cfg.min_hits)
+        keep = self.misses <= cfg.max_misses
+        self.boxes, self.ids, self.classes = self.boxes[keep], self.ids[keep], self.classes[keep]
+        self.streak, self.misses, self.scores = self.streak[keep], self.misses[keep], self.scores[keep]
+        self._frames += 1
+        if cfg.report_first_frames and self._frames <= cfg.min_hits + 2:
+            report = np.ones(len(self.ids), dtype=bool)
+        else:
+            report = self.streak >= cfg.min_hits
         out = TrackOutput(
             self.boxes[report], self.ids[report], self.classes[report], self.scores[report]
         )
-        keep = self.misses < cfg.max_misses
-        self.boxes, self.ids, self.classes = self.boxes[keep], self.ids[keep], self.classes[keep]
-        self.hits, self.misses, self.scores = self.hits[keep], self.misses[keep], self.scores[keep]
         return out
