@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     same = cd == cc and bd.shape == bc.shape and bool(np.allclose(bd, bc, atol=args.tolerance, rtol=0))
     report = {
         "device": args.device,
-        "device_name": torch.cuda.get_device_name() if args.device == "cuda" else "cpu",
+        "device_name": torch.cuda.get_device_name(args.device) if args.device.startswith("cuda") else "cpu",
         "steps": int(len(total)),
         "train_seconds": round(seconds, 2),
         "loss_first_tenth": round(first, 4),

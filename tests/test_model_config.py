@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from dft_bench.model.config import Config, ModelConfig, TrainConfig, config_from_dict, read_config
+from dft_data.augment.config import AugmentConfig
 from dft_data.errors import DftInputError
 
 
@@ -55,8 +56,6 @@ def test_invalid_json_names_the_line(tmp_path: Path) -> None:
 
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "dft_bench" / "weights"
-
-
 SHIPPED = sorted(WEIGHTS_DIR.rglob("*.json"))
 
 
@@ -64,8 +63,6 @@ SHIPPED = sorted(WEIGHTS_DIR.rglob("*.json"))
 def test_shipped_configs_read(path: Path) -> None:
     """Every config shipped beside the weights reads: the runs' configs as run configs, the augmentation
     configs they name (``{"steps": ...}``) as augmentation configs."""
-    from dft_data.augment.config import AugmentConfig
-
     data = json.loads(path.read_text(encoding="utf-8"))
     if "steps" in data and "model" not in data:
         assert AugmentConfig.from_dict(data).steps

@@ -136,10 +136,10 @@ class FlowBoxTracker(ABC):
         ti, di = m.matches[:, 0], m.matches[:, 1]
         boxes = pred.copy()
         boxes[ti] = dets.boxes[di]
-        self.misses += 1
-        self.misses[ti] = 0
-        self.streak[ti] += 1
-        self.streak[self.misses > 0] = 0
+        matched = np.zeros(len(self.ids), dtype=bool)
+        matched[ti] = True
+        self.misses = np.where(matched, 0, self.misses + 1)
+        self.streak = np.where(matched, self.streak + 1, 0)
         self.scores[ti] = dets.scores[di]
         born = m.unmatched_detections
         self.boxes = np.concatenate([boxes, dets.boxes[born]])
