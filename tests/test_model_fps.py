@@ -19,6 +19,8 @@ fma_torch = pytest.mark.skipif(
 )
 
 E = 2.0**-12
+#: A float32 whose square overflows, written as the float32 it is (3e38 itself is not one).
+BIG = float(np.float32(3e38))
 #: p1 and p2 are both 1 + 2^-11 + 2^-24 from p0 in exact arithmetic. float32 squared distances from p0:
 #: p1: round((1+E)^2) = 1 + 2^-11 (a tie, to even), then + E^2 = 2^-24 is a tie again: 1 + 2^-11.
 #: p2: d = E^2 = 2^-24, then fma(1+E, 1+E, d) = 1 + 2^-11 + 2^-23 exactly (one rounding, none needed);
@@ -99,7 +101,7 @@ def test_fps_kernel_equals_torch_loop(pts: np.ndarray, m: int) -> None:
     pts=arrays(
         np.float32,
         st.tuples(st.integers(1, 30), st.just(3)),
-        elements=st.one_of(st.floats(width=32), st.sampled_from([0.0, 1.0, 3e38])),
+        elements=st.one_of(st.floats(width=32), st.sampled_from([0.0, 1.0, BIG])),
     ),
     m=st.integers(1, 40),
 )
