@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, print_table
 from dft_cli.options import SeqmapOption, SeqsOption, split_option
 from dft_cli.progress import phase_progress
 from rich.table import Table
@@ -97,7 +97,7 @@ def bench(
     out = out or default_out("bench")
     config = replace(full_config() if full else BenchConfig(), with_model=model)
     result = _run(out, root, config, seed, split, seqs, dets, seqmap)
-    console.print(_summary_table(result))
+    print_table(_summary_table(result))
     _print_skipped(result)
     where = f"results: {out / 'results.json'}, {out / 'results.md'}, plots: {out / 'plots'}"
     console.print(where, soft_wrap=True)
@@ -119,7 +119,7 @@ def demo(
     console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
                   "HOTA with 95% intervals")
     result = _run(out, None, replace(BenchConfig(), with_model=model), seed, None, None, None)
-    console.print(_summary_table(result))
+    print_table(_summary_table(result))
     res = result.results
     drops = next(iter(result.drops.values()), {})
     for key in ("ab3dmot", "detflowtrack+oracle"):

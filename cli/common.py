@@ -9,12 +9,25 @@ from typing import NoReturn
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.measure import Measurement
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
 
 from dft_data.errors import DftInputError
 
 console = Console()
 err_console = Console(stderr=True)
+
+
+def print_table(table: Table, out: Console | None = None) -> None:
+    """``table`` on ``out`` (stdout by default) at its natural width: a console narrower than the table
+    (a small terminal, or a pipe, which rich takes for 80 columns) gets it unwrapped rather than squeezed
+    into cells one word wide."""
+    out = out or console
+    width = Measurement.get(out, out.options.update(width=10_000), table).maximum
+    if width > out.width:
+        out = Console(file=out.file, width=width, force_terminal=out.is_terminal)
+    out.print(table, highlight=False)
 
 
 def progress_bar(enabled: bool = True) -> Progress:

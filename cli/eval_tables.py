@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from dft_cli.common import print_table
 from rich.console import Console
-from rich.measure import Measurement
 from rich.table import Table
 
 from dft_bench.eval.report import format_value, metric_columns
@@ -36,9 +36,4 @@ def print_warnings(result: EvalResult, console: Console) -> None:
 
 def print_summary(result: EvalResult, console: Console | None = None) -> None:
     """The summary table on ``console`` (stdout by default)."""
-    console = console or Console()
-    table = summary_table(result)
-    width = Measurement.get(console, console.options.update(width=10_000), table).maximum
-    if width > console.width:  # a console too narrow for the table gets it unwrapped rather than cut
-        console = Console(file=console.file, width=width, force_terminal=console.is_terminal)
-    console.print(table)
+    print_table(summary_table(result), console)

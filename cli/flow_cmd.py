@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import pandas as pd
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, print_table
 from dft_cli.options import (
     OverwriteOption,
     SchedulerOption,
@@ -94,7 +94,7 @@ def flow(
             str(c["points"]), f"{100 * c['valid'] / max(c['points'], 1):.1f}", str(c["object_points"]),
             f"{100 * c['object_valid'] / max(c['object_points'], 1):.1f}",
         )
-    console.print(table)
+    print_table(table)
     for s in manifest["skipped_pairs"]:
         console.print(f"skipped {s['seq']} {s['frame']:06d} -> {s['frame_to']:06d}: {s['reason']}")
 
@@ -158,10 +158,10 @@ def flow_check(
         if plots is not None:
             paths += _plot_first_pairs(tr, flow_dirs[0], plots, plot_pairs)
     if result.has_truth:
-        console.print(_table(result.metrics, "flow labels against simulator truth (valid points)"))
+        print_table(_table(result.metrics, "flow labels against simulator truth (valid points)"))
     else:
         console.print("no simulator truth (ROOT/training/sim_flow): object residuals only")
-    console.print(_table(summarise_objects(result.objects), "per object: NN residual of p + flow to frame t"))
+    print_table(_table(summarise_objects(result.objects), "per object: NN residual of p + flow to frame t"))
     for p in paths:
         console.print(f"wrote {p}")
     if out is None:

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import console, input_errors, print_table
 from dft_cli.options import OverwriteOption, SchedulerOption, WorkersOption, refuse_inside_inputs
 from dft_cli.progress import job_progress
 from rich.table import Table
@@ -25,7 +25,7 @@ def _summary(db: GTDatabase, out: Path) -> None:
     for row in s.itertuples(index=False):
         table.add_row(str(row[0]), str(row[1]), str(row[2]), str(row[3]))
     table.add_row("all", "", str(int(s["objects"].sum())), str(int(s["points"].sum())), style="bold")
-    console.print(table)
+    print_table(table)
     if db.pairs is not None:
         tracks = db.pairs[["seq", "track_id"]].drop_duplicates().shape[0]
         console.print(f"{len(db.pairs)} consecutive-frame pairs of {tracks} tracks")

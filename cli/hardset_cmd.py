@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from dft_cli.common import console, input_errors
+from dft_cli.common import input_errors, print_table
 from dft_cli.options import (
     OverwriteOption,
     SchedulerOption,
@@ -91,7 +91,7 @@ def hardset(
     for seq, entry in manifest["sequences"].items():
         table.add_row(seq, *(str(entry[c]) for c in cols))
     table.add_row("all", *(str(manifest["counts"][c]) for c in cols), style="bold")
-    console.print(table)
+    print_table(table)
 
 
 def register(app: typer.Typer) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from dft_cli.common import console, err_console, input_errors, progress_bar
+from dft_cli.common import console, err_console, input_errors, print_table, progress_bar
 from dft_cli.options import SeqmapOption, SeqsOption, choose_sequences, split_option
 from rich.markup import escape
 from rich.table import Table
@@ -195,7 +195,7 @@ def info(
         console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False,
                       soft_wrap=True)
         for table in tables:
-            console.print(table, highlight=False, soft_wrap=True)
+            print_table(table)
         for p in report.problems:  # malformed files on stderr, like every command's errors
             out = err_console if p.severity == "error" else console
             out.print(f"[{_STYLE[p.severity]}]{p.severity}[/]: {escape(f'{p.where()}: {p.message}')}",

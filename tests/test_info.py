@@ -133,3 +133,14 @@ def test_stats_sequences_from_a_seqmap_of_the_root(kitti_tracking: Path, tmp_pat
     assert code == 0, out
     assert json.loads((tmp_path / "p.json").read_text())["stats"]["sequences"] == [
         "0016", "0017", "0018", "0019", "0020"]
+
+
+def test_stats_table_is_not_squeezed_into_a_narrow_console(kitti_tracking: Path) -> None:
+    """A pipe reads as 80 columns to rich: the table comes out at its own width, one line a class."""
+    result = runner.invoke(app, ["info", str(kitti_tracking), "--stats", "--seqs", "1", "--no-progress"],
+                           env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert any("range p50/p90/p99 (m)" in line and "yaw change p50/p90/p99 (deg)" in line for line in lines)
+    car = [line for line in lines if line.startswith("│ Car ") and "│ root " in line]
+    assert len(car) == 1 and len(car[0]) > 80
