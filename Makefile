@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e ".[test,model,dask]"
+	$(BIN)/pip install -q -e ".[test,model,dask,video]"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -3,7 +3,7 @@ the files written (valid PNG / PDF / GIF, deterministic), camera overlays and re
 
 from __future__ import annotations
 
-import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 from dft_bench.viz.draw import View, choose_view, draw_bev, draw_image, track_colour
 from dft_bench.viz.events import clear_matches
 from dft_bench.viz.scene import NOT_SCORED, ShowSequence, load_sequence
-from dft_bench.viz.track_show import ShowConfig, parse_frames, strip_frames, track_show
+from dft_bench.viz.track_show import ShowConfig, find_ffmpeg, parse_frames, strip_frames, track_show
 from dft_data.errors import DftInputError
 from dft_data.geometry import project_boxes
 from dft_data.kitti import TrackingRoot, write_tracking_labels
@@ -274,13 +274,24 @@ def test_refusals(scene: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
         track_show(root, tmp_path / "other", "0000", tmp_path / "x")
     with pytest.raises(DftInputError, match="no tracker 'other'"):
         track_show(root, trackers, "0000", tmp_path / "x", tracker="other")
-    monkeypatch.setattr("shutil.which", lambda name: None)
+    monkeypatch.setattr(sys.modules[track_show.__module__], "find_ffmpeg", lambda: None)
     with pytest.raises(DftInputError, match="needs ffmpeg"):
         track_show(root, trackers, "0000", tmp_path / "x", config=ShowConfig(video="mp4"))
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed")
+def test_ffmpeg_found_on_the_path_or_in_the_video_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The PATH's ffmpeg first; without one, the imageio-ffmpeg wheel's (installed by make's venv)."""
+    import imageio_ffmpeg
+
+    monkeypatch.setattr("shutil.which", lambda name: "/opt/bin/ffmpeg")
+    assert find_ffmpeg() == "/opt/bin/ffmpeg"
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    assert find_ffmpeg() == imageio_ffmpeg.get_ffmpeg_exe()
+    assert Path(find_ffmpeg()).is_file()
+
+
+@pytest.mark.skipif(find_ffmpeg() is None, reason="neither ffmpeg nor the video extra is installed")
 def test_mp4_through_ffmpeg(scene: Path, tmp_path: Path) -> None:
     (r,) = track_show(scene / "root", scene / "trackers", "0000", tmp_path, frames="0:5",
                       config=ShowConfig(video="mp4"))

@@ -270,8 +270,24 @@ def _write_gif(images: Iterator[NDArray[np.uint8]], path: Path, fps: float) -> N
     write_bytes(path, buf.getvalue())
 
 
+def find_ffmpeg() -> str | None:
+    """The ffmpeg to encode mp4 with: the one on the PATH, else the binary of the ``imageio-ffmpeg``
+    wheel (the ``video`` extra), else None."""
+    found = shutil.which("ffmpeg")
+    if found is not None:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:  # the wheel's binary is missing for this platform
+        return None
+
+
 def _write_mp4(images: Iterator[NDArray[np.uint8]], path: Path, fps: float) -> None:
-    ffmpeg = shutil.which("ffmpeg") or "ffmpeg"
+    ffmpeg = find_ffmpeg() or "ffmpeg"
     first = next(images)
     h, w = first.shape[:2]
     with atomic_path(path) as tmp:
@@ -327,8 +343,9 @@ def track_show(
     found = resolve_tracker_files(trackers_dir)
     chosen = dict([select_tracker(found, tracker, trackers_dir)]) if tracker is not None else found
     check_output_folder(out, {"KITTI root": root, "trackers folder": trackers_dir})
-    if cfg.video == "mp4" and shutil.which("ffmpeg") is None:
-        raise DftInputError("--video", "mp4 needs ffmpeg on the PATH; use --video gif")
+    if cfg.video == "mp4" and find_ffmpeg() is None:
+        raise DftInputError("--video", "mp4 needs ffmpeg on the PATH or the video extra "
+                            "(pip install 'detflowtrack[video]'); use --video gif")
     shows = {name: load_sequence(tr, folder, name, seq, cfg.sim, cfg.iou, cfg.classes)
              for name, folder in chosen.items()}
     results = []
