@@ -37,7 +37,9 @@ def track_show_command(
         str | None, typer.Option(help="Exact frames of the strip, e.g. '10,20,30' (overrides --strip).")
     ] = None,
     trail: Annotated[int, typer.Option(help="Centres in each track's trail.")] = 10,
-    video: Annotated[str, typer.Option(help="Animation: gif, mp4 (ffmpeg on the PATH or the video extra) or none.")] = "gif",
+    video: Annotated[
+        str, typer.Option(help="Animation: gif, mp4 (ffmpeg on the PATH or the video extra) or none.")
+    ] = "gif",
     subset: Annotated[str, typer.Option(help="Subset of ROOT: training or testing.")] = "training",
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
