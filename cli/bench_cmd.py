@@ -65,7 +65,7 @@ def _run(
         with phase_progress() as bar:
             result = run_bench(
                 out, root, config, seed, split, seqs, dets, seqmap=seqmap, progress=bar,
-                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False),
+                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False, soft_wrap=True),
             )
     return result
 
@@ -117,7 +117,7 @@ def demo(
 
     out = out or default_out("demo")
     console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
-                  "HOTA with 95% intervals")
+                  "HOTA with 95% intervals", soft_wrap=True)
     result = _run(out, None, replace(BenchConfig(), with_model=model), seed, None, None, None)
     print_table(_summary_table(result))
     res = result.results
@@ -128,7 +128,7 @@ def demo(
         changes = [f"{ds} {res[ds][key]['car']['HOTA']:.2f} ({d[key]['HOTA']:+.2f} "
                    f"[{d[key]['HOTA_ci'][0]:+.1f}, {d[key]['HOTA_ci'][1]:+.1f}])" for ds, d in drops.items()]
         console.print(f"{key}: car HOTA val {res['val'][key]['car']['HOTA']:.2f} -> {', '.join(changes)}",
-                      highlight=False)
+                      highlight=False, soft_wrap=True)
     _print_skipped(result)
     if not model:
         console.print("detflowtrack+model left out (--no-model)")
