@@ -46,7 +46,7 @@ def _print_skipped(result: BenchResult) -> None:
     from dft_bench.bench_report import skipped_groups
 
     for why, keys in skipped_groups(result.skipped).items():
-        console.print(f"n/a (not run): {', '.join(keys)}: {why}", highlight=False, soft_wrap=True)
+        console.print(f"n/a (not run): {', '.join(keys)}: {why}", highlight=False)
 
 
 def _run(
@@ -65,7 +65,7 @@ def _run(
         with phase_progress() as bar:
             result = run_bench(
                 out, root, config, seed, split, seqs, dets, seqmap=seqmap, progress=bar,
-                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False, soft_wrap=True),
+                log=lambda line: console.print(f"[dim]{line}[/]", highlight=False),
             )
     return result
 
@@ -100,7 +100,7 @@ def bench(
     print_table(_summary_table(result))
     _print_skipped(result)
     where = f"results: {out / 'results.json'}, {out / 'results.md'}, plots: {out / 'plots'}"
-    console.print(where, soft_wrap=True)
+    console.print(where)
 
 
 def demo(
@@ -117,7 +117,7 @@ def demo(
 
     out = out or default_out("demo")
     console.print("dft demo: synthetic KITTI val -> two hard sets -> simulated detections -> trackers -> "
-                  "HOTA with 95% intervals", soft_wrap=True)
+                  "HOTA with 95% intervals")
     result = _run(out, None, replace(BenchConfig(), with_model=model), seed, None, None, None)
     print_table(_summary_table(result))
     res = result.results
@@ -128,11 +128,11 @@ def demo(
         changes = [f"{ds} {res[ds][key]['car']['HOTA']:.2f} ({d[key]['HOTA']:+.2f} "
                    f"[{d[key]['HOTA_ci'][0]:+.1f}, {d[key]['HOTA_ci'][1]:+.1f}])" for ds, d in drops.items()]
         console.print(f"{key}: car HOTA val {res['val'][key]['car']['HOTA']:.2f} -> {', '.join(changes)}",
-                      highlight=False, soft_wrap=True)
+                      highlight=False)
     _print_skipped(result)
     if not model:
         console.print("detflowtrack+model left out (--no-model)")
-    console.print(f"full tables: {out / 'results.md'}", soft_wrap=True)
+    console.print(f"full tables: {out / 'results.md'}")
 
 
 def register(app: typer.Typer) -> None:

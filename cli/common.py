@@ -15,8 +15,9 @@ from rich.table import Table
 
 from dft_data.errors import DftInputError
 
-console = Console()
-err_console = Console(stderr=True)
+#: Lines are not wrapped at the console's width (a pipe reads as 80 columns): a message stays one line.
+console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 
 def print_table(table: Table, out: Console | None = None) -> None:
@@ -60,5 +61,5 @@ def input_errors() -> Iterator[None]:
 
 
 def _fail(text: str) -> NoReturn:
-    err_console.print(f"[bold red]error:[/] {escape(text)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(text)}", highlight=False)
     raise typer.Exit(code=2) from None

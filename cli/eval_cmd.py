@@ -119,7 +119,7 @@ def eval_command(
             write_summary_json(result, json_file)
         if out is not None:
             write_reports(result, out)
-    err_console.print(result.scope, highlight=False, soft_wrap=True)
+    err_console.print(result.scope, highlight=False)
     print_warnings(result, err_console)
     print_summary(result, console)
 

@@ -36,14 +36,14 @@ def export_kitti_command(
         s = export_kitti(tracker_dir, out, root=root, subset=subset, tracker=tracker, make_zip=make_zip,
                          reproject=reproject)
     for w in s.warnings:
-        err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]warning:[/] {w}", highlight=False)
     with_rows = len(s.sequences) - len(s.empty)
     boxes = "2D boxes re-projected from 3D" if s.reprojected else "2D boxes as in the files"
     console.print(
         f"{s.tracker}: {len(s.sequences)} {subset} files ({with_rows} with results, {len(s.empty)} empty), "
         f"{s.rows} lines, {s.dropped} dropped as outside the image; {boxes} -> {s.out}"
         + (f" and {s.zip}" if s.zip else ""),
-        soft_wrap=True, highlight=False,
+        highlight=False,
     )
 
 

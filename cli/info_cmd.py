@@ -192,14 +192,13 @@ def info(
                 tables += more
             kind = "tracking"
         layout = f"nested ({subset}/)" if report.nested else "flat (folders directly under the root)"
-        console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False,
-                      soft_wrap=True)
+        console.print(f"KITTI {kind} root [bold]{report.root}[/], layout {layout}", highlight=False)
         for table in tables:
             print_table(table)
         for p in report.problems:  # malformed files on stderr, like every command's errors
             out = err_console if p.severity == "error" else console
             out.print(f"[{_STYLE[p.severity]}]{p.severity}[/]: {escape(f'{p.where()}: {p.message}')}",
-                      highlight=False, soft_wrap=True)
+                      highlight=False)
         counts = ", ".join(f"{report.count(s)} {s if report.count(s) == 1 else _PLURAL[s]}" for s in _PLURAL)
         verdict = "clean" if report.exit_code == 0 else "problems found"
         console.print(f"{verdict}: {counts}")

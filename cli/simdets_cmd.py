@@ -122,7 +122,7 @@ def simulate(
         with job_progress("simulating sequences", progress) as bar:
             paths = write_simulated_detections(tr, out, sequences, m, seed, workers=workers,
                                                scheduler=scheduler, overwrite=overwrite, progress=bar)
-    console.print(f"simulated detections of {len(paths)} sequences -> {out}", soft_wrap=True)
+    console.print(f"simulated detections of {len(paths)} sequences -> {out}")
 
 
 @simdets_app.command("fit")
@@ -150,7 +150,7 @@ def fit(
     counts = model.provenance["counts"]
     summary = ", ".join(f"{c} {v['true_positives']} TP / {v['false_positives']} FP"
                         for c, v in counts.items())
-    console.print(f"fitted on {len(sequences)} sequences ({summary}) -> {out}", soft_wrap=True)
+    console.print(f"fitted on {len(sequences)} sequences ({summary}) -> {out}")
 
 
 @simdets_app.command("compare")
@@ -185,9 +185,8 @@ def compare(
         console.print(
             f"{c}: real HOTA {real['HOTA']:.2f} DetA {real['DetA']:.2f} AssA {real['AssA']:.2f}; sim - real "
             f"{d['HOTA']:+.2f} / {d['DetA']:+.2f} / {d['AssA']:+.2f}",
-            soft_wrap=True,
         )
-    console.print(f"report -> {out / 'report.md'}", soft_wrap=True)
+    console.print(f"report -> {out / 'report.md'}")
 
 
 def register(app: typer.Typer) -> None:

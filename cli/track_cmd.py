@@ -83,7 +83,6 @@ def track(
     console.print(
         f"{spec.key}: {len(sequences)} sequences, {summary.frames} frames, "
         f"{summary.fps:.0f} frames/s (tracking only) -> {summary.out_dir / 'data'}",
-        soft_wrap=True,
     )
 
 

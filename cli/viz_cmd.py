@@ -62,7 +62,7 @@ def track_show_command(
         console.print(
             f"{r.tracker} {r.seq} frames {r.frames.start}-{r.frames.stop - 1}: TP {tp}, FP {fp}, "
             f"miss {miss}, ID switches {sw} -> {', '.join(str(f) for f in r.files)}",
-            soft_wrap=True, highlight=False,
+            highlight=False,
         )
 
 

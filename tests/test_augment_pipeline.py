@@ -207,12 +207,14 @@ def test_cli(world: tuple[Path, Path], kitti_object: Path, tmp_path: Path) -> No
     ]
     quick = ["augment", str(root), str(db), str(tmp_path / "aug"), "--pairs", "2", "--placement", "original",
              "--no-scaling", "--no-progress"]
-    refused = runner.invoke(app, [*quick, "--seed", "2"], env={"COLUMNS": "300"})
+    narrow = {"COLUMNS": "80"}  # what rich takes a pipe for: messages longer than that stay one line
+    refused = runner.invoke(app, [*quick, "--seed", "2"], env=narrow)
     assert refused.exit_code == 2 and len(refused.output.strip().splitlines()) == 1
     assert "manifest.json" in refused.output and "seed 1 -> 2" in refused.output
-    same = runner.invoke(app, [*quick, "--seed", "1"], env=env)
-    said = " ".join(same.output.split())  # the console wraps long tmp paths
-    assert same.exit_code == 0 and "0 pairs written" in said and "(2 already there)" in said
+    same = runner.invoke(app, [*quick, "--seed", "1"], env=narrow)
+    (said,) = [line for line in same.output.splitlines() if "pairs written" in line]
+    assert same.exit_code == 0 and len(said) > 80
+    assert "0 pairs written" in said and "(2 already there)" in said and said.endswith("in all")
     replaced = runner.invoke(app, [*quick, "--seed", "2", "--overwrite", "--workers", "2"], env=env)
     assert replaced.exit_code == 0 and "2 pairs written" in replaced.output, replaced.output
     png = (tmp_path / "prev" / "000000.png").read_bytes()
