@@ -282,8 +282,7 @@ def test_refusals(scene: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
 
 def test_ffmpeg_found_on_the_path_or_in_the_video_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     """The PATH's ffmpeg first; without one, the imageio-ffmpeg wheel's (installed by make's venv)."""
-    import imageio_ffmpeg
-
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     monkeypatch.setattr("shutil.which", lambda name: "/opt/bin/ffmpeg")
     assert find_ffmpeg() == "/opt/bin/ffmpeg"
     monkeypatch.setattr("shutil.which", lambda name: None)

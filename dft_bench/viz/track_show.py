@@ -50,9 +50,9 @@ class ShowConfig:
     sim / iou: the similarity (2d, bev or 3d IoU) and threshold that match tracker boxes to ground truth of
     their class; classes: the matched classes (other ground truth is drawn, never matched); trail: centres
     per trail; strip: frames in the PNG / PDF strip, evenly spread over the chosen frames, unless strip_at
-    names them (each within the chosen frames); video: gif, mp4
-    (needs ffmpeg) or none; fps: video frames per second; dpi / video_dpi: resolution of the strip and of
-    the video; max_points: lidar points drawn per panel at most (every k-th point beyond).
+    names them (each within the chosen frames); video: gif, mp4 (through :func:`find_ffmpeg`) or none;
+    fps: video frames per second; dpi / video_dpi: resolution of the strip and of the video; max_points:
+    lidar points drawn per panel at most (every k-th point beyond).
     """
 
     sim: str = "bev"
@@ -286,8 +286,7 @@ def find_ffmpeg() -> str | None:
         return None
 
 
-def _write_mp4(images: Iterator[NDArray[np.uint8]], path: Path, fps: float) -> None:
-    ffmpeg = find_ffmpeg() or "ffmpeg"
+def _write_mp4(images: Iterator[NDArray[np.uint8]], path: Path, fps: float, ffmpeg: str) -> None:
     first = next(images)
     h, w = first.shape[:2]
     with atomic_path(path) as tmp:
@@ -343,7 +342,8 @@ def track_show(
     found = resolve_tracker_files(trackers_dir)
     chosen = dict([select_tracker(found, tracker, trackers_dir)]) if tracker is not None else found
     check_output_folder(out, {"KITTI root": root, "trackers folder": trackers_dir})
-    if cfg.video == "mp4" and find_ffmpeg() is None:
+    ffmpeg = find_ffmpeg() if cfg.video == "mp4" else None
+    if cfg.video == "mp4" and ffmpeg is None:
         raise DftInputError("--video", "mp4 needs ffmpeg on the PATH or the video extra "
                             "(pip install 'detflowtrack[video]'); use --video gif")
     shows = {name: load_sequence(tr, folder, name, seq, cfg.sim, cfg.iou, cfg.classes)
@@ -363,7 +363,10 @@ def track_show(
         if cfg.video != "none":
             video = stem.with_name(f"{stem.name}.{cfg.video}")
             images = _video_frames(show, rng, view, per_frame, cfg, on_frame)
-            (_write_gif if cfg.video == "gif" else _write_mp4)(images, video, cfg.fps)
+            if ffmpeg is None:
+                _write_gif(images, video, cfg.fps)
+            else:
+                _write_mp4(images, video, cfg.fps, ffmpeg)
             files.append(video)
         elif on_frame is not None:
             for _ in rng:
